@@ -1,0 +1,263 @@
+"""The simulated vehicle: state, rotor speeds and the compiled stepping loop.
+
+``QuadModel`` is the one stateful object of the plant. It owns the state
+vector of the chosen formulation, advances it with RK4 (``sitl.integrate``)
+through the pure equations of ``sitl.dynamics``, and reports the paper's
+quantities (xi, eta, nu, ...) whatever the internal representation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from sitl import dynamics as dyn
+from sitl.equations import euler_from_rotation, rotation_matrix, w_eta, w_eta_inv
+from sitl.integrate import make_work, rk4_step
+from sitl.params import P_MOTOR_TAU, P_WMAX, Formulation, ModelOptions, VehicleParams
+
+
+class NonFiniteStateError(RuntimeError):
+    """The integration produced NaN or infinity: the flight is invalid from here on."""
+
+
+class SingularAttitudeError(RuntimeError):
+    """An Euler-angle formulation reached theta = +-90 deg, where W_eta is singular (ERRATA E2)."""
+
+
+@dataclass(frozen=True)
+class QuadState:
+    """A snapshot of the vehicle in the paper's frames (inertial z up, body z = thrust axis)."""
+
+    t: float
+    """Simulated time, s."""
+    xi: np.ndarray
+    """Position (x, y, z), m."""
+    xi_dot: np.ndarray
+    """Velocity, m/s."""
+    xi_ddot: np.ndarray
+    """Acceleration, m/s^2 (Eq. 21 evaluated at this state)."""
+    eta: np.ndarray
+    """Euler angles (phi, theta, psi), rad."""
+    eta_dot: np.ndarray
+    """Euler-angle rates, rad/s."""
+    nu: np.ndarray
+    """Body rates (p, q, r), rad/s."""
+    R: np.ndarray
+    """Body-to-inertial rotation matrix (Eq. 3)."""
+    w: np.ndarray
+    """Rotor speeds, rad/s."""
+
+
+@njit(cache=True, error_model="numpy")
+def _noop(x):
+    pass
+
+
+def _make_advance(f, post):
+    """A compiled loop of n RK4 steps with rotor commands w_cmd held (motor lag solved exactly)."""
+
+    @njit(error_model="numpy")
+    def advance(x, w, w_cmd, p, env, flags, dt, n, work, wr3, wbuf, wdbuf):
+        tau = p[P_MOTOR_TAU]
+        for _ in range(n):
+            for s in range(3):
+                dyn.motor_response(w, w_cmd, tau, 0.5 * dt * s, wbuf, wdbuf)
+                dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, wr3[s])
+            rk4_step(f, x, wr3, p, env, dt, work)
+            post(x)
+            dyn.motor_response(w, w_cmd, tau, dt, wbuf, wdbuf)
+            for i in range(4):
+                w[i] = wbuf[i]
+        for i in range(x.shape[0]):
+            if not math.isfinite(x[i]):
+                return False
+        return True
+
+    return advance
+
+
+_ADVANCE = {
+    Formulation.QUATERNION: _make_advance(dyn.f_quaternion, dyn.normalize_quaternion),
+    Formulation.NEWTON_EULER: _make_advance(dyn.f_newton_euler, _noop),
+    Formulation.EULER_LAGRANGE: _make_advance(dyn.f_euler_lagrange, _noop),
+}
+_DERIVATIVE = {
+    Formulation.QUATERNION: dyn.f_quaternion,
+    Formulation.NEWTON_EULER: dyn.f_newton_euler,
+    Formulation.EULER_LAGRANGE: dyn.f_euler_lagrange,
+}
+
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of R = Rz(psi) Ry(theta) Rx(phi) (Eq. 3)."""
+    c1, s1 = math.cos(psi / 2), math.sin(psi / 2)
+    c2, s2 = math.cos(theta / 2), math.sin(theta / 2)
+    c3, s3 = math.cos(phi / 2), math.sin(phi / 2)
+    return np.array(
+        [
+            c1 * c2 * c3 + s1 * s2 * s3,
+            c1 * c2 * s3 - s1 * s2 * c3,
+            c1 * s2 * c3 + s1 * c2 * s3,
+            s1 * c2 * c3 - c1 * s2 * s3,
+        ]
+    )
+
+
+def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class QuadModel:
+    """The plant: one vehicle's state advanced by fixed-step RK4.
+
+    ``params`` may be replaced at any time (payload change, coefficient
+    errors); ``env`` (``sitl.dynamics.E_*`` layout) is the environment for the
+    next call of ``step``.
+    """
+
+    def __init__(self, params: VehicleParams | None = None, options: ModelOptions | None = None, dt: float = 1e-3):
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.options = options or ModelOptions()
+        if self.options.rotor_acceleration_torque and (params or VehicleParams()).motor_tau <= 0.0:
+            raise ValueError("rotor_acceleration_torque needs VehicleParams.motor_tau > 0 (dw/dt is otherwise infinite)")
+        self.dt = dt
+        self.params = params or VehicleParams()
+        self.env = dyn.neutral_env()
+        self.flags = (dyn.F_GYRO if self.options.gyroscopic else 0) | (
+            dyn.F_ROTOR_ACCEL if self.options.rotor_acceleration_torque else 0
+        )
+        quat = self.options.formulation is Formulation.QUATERNION
+        self._n = dyn.QUAT_STATE_SIZE if quat else dyn.EULER_STATE_SIZE
+        self._advance = _ADVANCE[self.options.formulation]
+        self._f = _DERIVATIVE[self.options.formulation]
+        self._work = make_work(self._n)
+        self._wr3 = np.zeros((3, dyn.WRENCH_SIZE))
+        self._wbuf = np.zeros(4)
+        self._wdbuf = np.zeros(4)
+        self.x = np.zeros(self._n)
+        self.w = np.zeros(4)
+        self.w_cmd = np.zeros(4)
+        self.t = 0.0
+        self.steps = 0
+        self.reset()
+
+    @property
+    def params(self) -> VehicleParams:
+        return self._params
+
+    @params.setter
+    def params(self, value: VehicleParams) -> None:
+        self._params = value
+        self._p = value.pack()
+
+    def reset(self, xi=(0.0, 0.0, 0.0), eta=(0.0, 0.0, 0.0), xi_dot=(0.0, 0.0, 0.0), nu=(0.0, 0.0, 0.0), w=None) -> None:
+        """Put the vehicle at rest (by default) at xi with attitude eta; rotors at w (default: hover)."""
+        x = np.zeros(self._n)
+        x[0:3] = xi
+        x[3:6] = xi_dot
+        if self.options.formulation is Formulation.QUATERNION:
+            x[dyn.QQ : dyn.QQ + 4] = quaternion_from_euler(*eta)
+            x[dyn.QNU : dyn.QNU + 3] = nu
+        else:
+            x[dyn.EETA : dyn.EETA + 3] = eta
+            rates = np.asarray(nu, dtype=float)
+            if self.options.formulation is Formulation.EULER_LAGRANGE:
+                rates = w_eta_inv(eta[0], eta[1]) @ rates  # Eq. 4: the state holds eta_dot
+            x[dyn.ERATE : dyn.ERATE + 3] = rates
+        self.x = x
+        hover = self.params.hover_speed
+        self.w = np.full(4, hover) if w is None else np.array(w, dtype=float)
+        self.w_cmd = self.w.copy()
+        self.t = 0.0
+        self.steps = 0
+
+    def step(self, w_cmd, n: int = 1) -> None:
+        """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
+        np.clip(np.asarray(w_cmd, dtype=float), 0.0, self._p[P_WMAX], out=self.w_cmd)
+        ok = self._advance(
+            self.x, self.w, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._work, self._wr3, self._wbuf, self._wdbuf
+        )
+        self.steps += n
+        self.t = self.steps * self.dt
+        if not ok:
+            raise NonFiniteStateError(
+                f"the state became non-finite at t = {self.t:.4f} s (rotor commands {self.w_cmd.tolist()}, "
+                f"env {self.env.tolist()}); the flight cannot continue"
+            )
+        if self.options.formulation is not Formulation.QUATERNION:
+            theta = self.x[dyn.EETA + 1]
+            if abs(math.cos(theta)) < 1e-6:
+                raise SingularAttitudeError(
+                    f"theta reached {math.degrees(theta):.3f} deg at t = {self.t:.4f} s: W_eta is singular there "
+                    "(ERRATA E2); use Formulation.QUATERNION to fly through it"
+                )
+
+    # The paper's quantities, whatever the internal representation.
+
+    @property
+    def xi(self) -> np.ndarray:
+        return self.x[0:3].copy()
+
+    @property
+    def xi_dot(self) -> np.ndarray:
+        return self.x[3:6].copy()
+
+    @property
+    def R(self) -> np.ndarray:
+        if self.options.formulation is Formulation.QUATERNION:
+            return rotation_from_quaternion(self.x[dyn.QQ : dyn.QQ + 4])
+        return rotation_matrix(*self.x[dyn.EETA : dyn.EETA + 3])
+
+    @property
+    def eta(self) -> np.ndarray:
+        if self.options.formulation is Formulation.QUATERNION:
+            return np.array(euler_from_rotation(self.R))
+        return self.x[dyn.EETA : dyn.EETA + 3].copy()
+
+    @property
+    def nu(self) -> np.ndarray:
+        if self.options.formulation is Formulation.EULER_LAGRANGE:
+            e = self.x[dyn.EETA : dyn.EETA + 3]
+            return w_eta(e[0], e[1]) @ self.x[dyn.ERATE : dyn.ERATE + 3]  # Eq. 4
+        index = dyn.QNU if self.options.formulation is Formulation.QUATERNION else dyn.ERATE
+        return self.x[index : index + 3].copy()
+
+    @property
+    def eta_dot(self) -> np.ndarray:
+        e = self.eta
+        return w_eta_inv(e[0], e[1]) @ self.nu  # Eq. 4
+
+    def derivative(self) -> np.ndarray:
+        """dx/dt at the current state and rotor speeds."""
+        wr = np.zeros(dyn.WRENCH_SIZE)
+        dyn.rotor_wrench(self.w, np.zeros(4), self._p, self.env, self.flags, wr)
+        out = np.zeros(self._n)
+        self._f(self.x, wr, self._p, self.env, out)
+        return out
+
+    def snapshot(self) -> QuadState:
+        """The current state in the paper's quantities."""
+        return QuadState(
+            t=self.t,
+            xi=self.xi,
+            xi_dot=self.xi_dot,
+            xi_ddot=self.derivative()[3:6],
+            eta=self.eta,
+            eta_dot=self.eta_dot,
+            nu=self.nu,
+            R=self.R,
+            w=self.w.copy(),
+        )

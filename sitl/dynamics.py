@@ -55,24 +55,22 @@ def neutral_env() -> np.ndarray:
     return env
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def motor_response(w0, w_cmd, tau, t, w, wd):
     """Rotor speeds w and their rates wd at time t after a step command (exact first-order lag).
 
     tau = 0 means the rotors follow the command instantly, as in the paper.
     """
-    if tau > 0.0:
-        decay = math.exp(-t / tau)
-        for i in range(4):
-            w[i] = w_cmd[i] + (w0[i] - w_cmd[i]) * decay
-            wd[i] = (w_cmd[i] - w0[i]) * decay / tau
-    else:
-        for i in range(4):
-            w[i] = w_cmd[i]
-            wd[i] = 0.0
+    # Branch-free on purpose: a data-dependent branch around these loops costs ~20x in Numba.
+    lag = tau > 0.0
+    decay = math.exp(-t / tau) if lag else 0.0
+    inv_tau = 1.0 / tau if lag else 0.0
+    for i in range(4):
+        w[i] = w_cmd[i] + (w0[i] - w_cmd[i]) * decay
+        wd[i] = (w_cmd[i] - w0[i]) * decay * inv_tau
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def rotor_wrench(w, wd, p, env, flags, out):
     """Thrust T (Eq. 7), body torques tau_B (Eq. 8, ERRATA E1) and omega_Gamma (Eq. 11) of rotor speeds w.
 
@@ -83,13 +81,13 @@ def rotor_wrench(w, wd, p, env, flags, out):
     s2 = env[E_MUL + 1] * w[1] * w[1]
     s3 = env[E_MUL + 2] * w[2] * w[2]
     s4 = env[E_MUL + 3] * w[3] * w[3]
+    rotor_accel = 1.0 if flags & F_ROTOR_ACCEL else 0.0
+    gyro = 1.0 if flags & F_GYRO else 0.0
     out[W_T] = k * (s1 + s2 + s3 + s4)  # Eq. 7
     out[W_TAU] = p[P_L] * k * (-s2 + s4)  # Eq. 8
     out[W_TAU + 1] = p[P_L] * k * (-s1 + s3)
-    out[W_TAU + 2] = b * (-s1 + s2 - s3 + s4)  # ERRATA E1
-    if flags & F_ROTOR_ACCEL:
-        out[W_TAU + 2] += p[P_IM] * (-wd[0] + wd[1] - wd[2] + wd[3])  # Eq. 6, ERRATA E1
-    out[W_GAMMA] = (w[0] - w[1] + w[2] - w[3]) if flags & F_GYRO else 0.0  # Eq. 11
+    out[W_TAU + 2] = b * (-s1 + s2 - s3 + s4) + rotor_accel * p[P_IM] * (-wd[0] + wd[1] - wd[2] + wd[3])  # E1, Eq. 6
+    out[W_GAMMA] = gyro * (w[0] - w[1] + w[2] - w[3])  # Eq. 11
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -16,7 +16,7 @@ from numba import njit
 
 from sitl import dynamics as dyn
 from sitl.equations import euler_from_rotation, rotation_matrix, w_eta, w_eta_inv
-from sitl.integrate import make_work, rk4_step
+from sitl.integrate import make_rk4, make_stages
 from sitl.params import P_MOTOR_TAU, P_WMAX, Formulation, ModelOptions, VehicleParams
 
 
@@ -57,33 +57,39 @@ def _noop(x):
     pass
 
 
-def _make_advance(f, post):
+def _make_advance(f, n_state, post):
     """A compiled loop of n RK4 steps with rotor commands w_cmd held (motor lag solved exactly)."""
+    rk4 = make_rk4(f, n_state)
 
     @njit(error_model="numpy")
-    def advance(x, w, w_cmd, p, env, flags, dt, n, work, wr3, wbuf, wdbuf):
+    def advance(x, w, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
+        k1, k2, k3, k4, xs = stages
+        u0, uh, u1 = wrench
         tau = p[P_MOTOR_TAU]
         for _ in range(n):
-            for s in range(3):
-                dyn.motor_response(w, w_cmd, tau, 0.5 * dt * s, wbuf, wdbuf)
-                dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, wr3[s])
-            rk4_step(f, x, wr3, p, env, dt, work)
-            post(x)
+            # The rotor wrench at the three times RK4 samples: t, t + dt/2, t + dt.
+            dyn.motor_response(w, w_cmd, tau, 0.0, wbuf, wdbuf)
+            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u0)
+            dyn.motor_response(w, w_cmd, tau, 0.5 * dt, wbuf, wdbuf)
+            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, uh)
             dyn.motor_response(w, w_cmd, tau, dt, wbuf, wdbuf)
+            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u1)
+            rk4(x, u0, uh, u1, p, env, dt, k1, k2, k3, k4, xs)
+            post(x)
             for i in range(4):
                 w[i] = wbuf[i]
-        for i in range(x.shape[0]):
-            if not math.isfinite(x[i]):
-                return False
-        return True
+        finite = True
+        for i in range(n_state):
+            finite = finite and math.isfinite(x[i])
+        return finite
 
     return advance
 
 
 _ADVANCE = {
-    Formulation.QUATERNION: _make_advance(dyn.f_quaternion, dyn.normalize_quaternion),
-    Formulation.NEWTON_EULER: _make_advance(dyn.f_newton_euler, _noop),
-    Formulation.EULER_LAGRANGE: _make_advance(dyn.f_euler_lagrange, _noop),
+    Formulation.QUATERNION: _make_advance(dyn.f_quaternion, dyn.QUAT_STATE_SIZE, dyn.normalize_quaternion),
+    Formulation.NEWTON_EULER: _make_advance(dyn.f_newton_euler, dyn.EULER_STATE_SIZE, _noop),
+    Formulation.EULER_LAGRANGE: _make_advance(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE, _noop),
 }
 _DERIVATIVE = {
     Formulation.QUATERNION: dyn.f_quaternion,
@@ -143,8 +149,8 @@ class QuadModel:
         self._n = dyn.QUAT_STATE_SIZE if quat else dyn.EULER_STATE_SIZE
         self._advance = _ADVANCE[self.options.formulation]
         self._f = _DERIVATIVE[self.options.formulation]
-        self._work = make_work(self._n)
-        self._wr3 = np.zeros((3, dyn.WRENCH_SIZE))
+        self._stages = make_stages(self._n)
+        self._wrench = tuple(np.zeros(dyn.WRENCH_SIZE) for _ in range(3))
         self._wbuf = np.zeros(4)
         self._wdbuf = np.zeros(4)
         self.x = np.zeros(self._n)
@@ -188,7 +194,7 @@ class QuadModel:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         np.clip(np.asarray(w_cmd, dtype=float), 0.0, self._p[P_WMAX], out=self.w_cmd)
         ok = self._advance(
-            self.x, self.w, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._work, self._wr3, self._wbuf, self._wdbuf
+            self.x, self.w, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
         )
         self.steps += n
         self.t = self.steps * self.dt
@@ -197,6 +203,8 @@ class QuadModel:
                 f"the state became non-finite at t = {self.t:.4f} s (rotor commands {self.w_cmd.tolist()}, "
                 f"env {self.env.tolist()}); the flight cannot continue"
             )
+        if self.options.ground:
+            self._ground_contact()
         if self.options.formulation is not Formulation.QUATERNION:
             theta = self.x[dyn.EETA + 1]
             if abs(math.cos(theta)) < 1e-6:
@@ -204,6 +212,19 @@ class QuadModel:
                     f"theta reached {math.degrees(theta):.3f} deg at t = {self.t:.4f} s: W_eta is singular there "
                     "(ERRATA E2); use Formulation.QUATERNION to fly through it"
                 )
+
+    @property
+    def on_ground(self) -> bool:
+        """True while the ground carries the vehicle (ModelOptions.ground)."""
+        return self.options.ground and self.x[2] <= 0.0
+
+    def _ground_contact(self) -> None:
+        """Below z = 0 the ground pushes back: put the vehicle on it, level, at rest (friction holds it)."""
+        if self.x[2] > 0.0:
+            return
+        psi, steps, w_cmd = self.eta[2], self.steps, self.w_cmd.copy()
+        self.reset(xi=(self.x[0], self.x[1], 0.0), eta=(0.0, 0.0, psi), w=self.w)
+        self.steps, self.t, self.w_cmd = steps, steps * self.dt, w_cmd
 
     # The paper's quantities, whatever the internal representation.
 
@@ -246,6 +267,8 @@ class QuadModel:
         dyn.rotor_wrench(self.w, np.zeros(4), self._p, self.env, self.flags, wr)
         out = np.zeros(self._n)
         self._f(self.x, wr, self._p, self.env, out)
+        if self.on_ground and out[5] <= 0.0:
+            out[3:6] = 0.0  # the ground's normal force and friction balance the net force
         return out
 
     def snapshot(self) -> QuadState:

@@ -114,3 +114,5 @@ class ModelOptions:
     """Include the rotor gyroscopic term Gamma of Eq. 11 (I_M, omega_Gamma = w1 - w2 + w3 - w4)."""
     rotor_acceleration_torque: bool = False
     """Include I_M dw/dt in the yaw torque (Eq. 6, ERRATA E1); needs VehicleParams.motor_tau > 0."""
+    ground: bool = False
+    """A flat ground at z = 0 the vehicle rests on (not in the paper; the SITL needs it to take off and land)."""

@@ -207,7 +207,8 @@ class QuadModel:
             self._ground_contact()
         if self.options.formulation is not Formulation.QUATERNION:
             theta = self.x[dyn.EETA + 1]
-            if abs(math.cos(theta)) < 1e-6:
+            # Near or past +-90 deg W_eta^-1 (Eq. 4) blows up; a finite step may jump across it.
+            if abs(theta) > 0.5 * math.pi - 1e-3:
                 raise SingularAttitudeError(
                     f"theta reached {math.degrees(theta):.3f} deg at t = {self.t:.4f} s: W_eta is singular there "
                     "(ERRATA E2); use Formulation.QUATERNION to fly through it"

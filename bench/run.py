@@ -1,0 +1,139 @@
+"""Benchmarks: print numbers (medians of repeated runs), assert nothing.
+
+    make bench                      # everything
+    .venv/bin/python bench/run.py physics floor
+
+The machine is shared and noisy: read medians and ratios, not single runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+REPEATS = 5
+
+
+def _median_runs(fn, repeats: int = REPEATS) -> tuple[float, list[float]]:
+    runs = [fn() for _ in range(repeats)]
+    return statistics.median(runs), runs
+
+
+def bench_physics() -> None:
+    """RK4 steps per second of one vehicle, loop inside the compiled kernel."""
+    from sitl.model import QuadModel
+    from sitl.params import Formulation, ModelOptions
+
+    print("## physics: RK4 steps/s, one vehicle, one core")
+    for formulation, n in ((Formulation.QUATERNION, 2_000_000), (Formulation.NEWTON_EULER, 200_000), (Formulation.EULER_LAGRANGE, 100_000)):
+        for dt in (1e-4, 1e-3):
+            m = QuadModel(options=ModelOptions(formulation=formulation), dt=dt)
+            w = m.w * np.array([1.001, 0.999, 1.0, 1.0])
+            m.step(w, 10)  # compile
+
+            def run() -> float:
+                m.reset()
+                t0 = time.perf_counter()
+                m.step(w, n)
+                return n / (time.perf_counter() - t0)
+
+            med, runs = _median_runs(run)
+            print(
+                f"{formulation.value:15s} dt={dt:g}: {med / 1e6:6.2f} M steps/s (median of {len(runs)}: "
+                f"{', '.join(f'{r / 1e6:.2f}' for r in runs)}), real-time factor {med * dt:,.0f}x"
+            )
+    m = QuadModel(dt=1e-3)
+    m.step(m.w, 4)
+
+    def per_call() -> float:
+        t0 = time.perf_counter()
+        for _ in range(20_000):
+            m.step(m.w, 4)
+        return (time.perf_counter() - t0) / 20_000 * 1e6
+
+    med, _ = _median_runs(per_call)
+    print(f"one 250 Hz control period (4 physics steps) called from Python: {med:.2f} us")
+
+
+def bench_floor() -> None:
+    """The bare pymavlink + loopback UDP round trip: the ceiling of any two-process lockstep."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    print("## floor: pymavlink encode+parse round trip over loopback UDP (two processes)")
+    child = subprocess.Popen([sys.executable, "-c", _ECHO], stdout=subprocess.PIPE, text=True)
+    port = int(child.stdout.readline())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=25)
+    rx = mavlink.MAVLink(None, srcSystem=250, srcComponent=0)
+    try:
+
+        def run(n: int = 5000) -> float:
+            t0 = time.perf_counter()
+            for i in range(n):
+                imu = mav.highres_imu_encode(i, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F)
+                sock.sendto(imu.pack(mav), ("127.0.0.1", port))
+                data = sock.recv(2048)
+                rx.parse_buffer(data)
+            return n / (time.perf_counter() - t0)
+
+        run(200)
+        med, runs = _median_runs(run)
+        print(f"round trips/s: {med:,.0f} (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz lockstep")
+    finally:
+        child.kill()
+        child.wait()
+
+
+_ECHO = """
+import socket
+from pymavlink.dialects.v20 import common as mavlink
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+rx = mavlink.MAVLink(None); tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+while True:
+    data, addr = s.recvfrom(2048)
+    for m in rx.parse_buffer(data) or []:
+        out = tx.hil_actuator_controls_encode(m.time_usec, [0.5] * 16, 0, 1)
+        s.sendto(out.pack(tx), addr)
+"""
+
+
+def bench_reproduce() -> None:
+    """Wall time of `quad-sim reproduce` end to end (all sections, figures included)."""
+    print("## reproduce: quad-sim reproduce, end to end")
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "quadsim.reproduce", "--no-progress", "--out", tmp], check=True, cwd=ROOT)
+        print(f"wall time: {time.perf_counter() - t0:.1f} s (one run; includes Numba compilation from a warm cache)")
+
+
+BENCHES = {"physics": bench_physics, "floor": bench_floor, "reproduce": bench_reproduce}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("which", nargs="*", help=f"benchmarks to run, of {', '.join(BENCHES)} (default: all)")
+    args = parser.parse_args()
+    unknown = [w for w in args.which if w not in BENCHES]
+    if unknown:
+        parser.error(f"unknown benchmark(s) {unknown}; choose from {list(BENCHES)}")
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
+    for name in args.which or BENCHES:
+        BENCHES[name]()
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -117,13 +117,25 @@ class Event:
     text: str = ""
 
 
+MISSION_GAINS = IntegratedPDGains(
+    K_x_P=1.85, K_x_D=2.0, K_x_DD=0.0, K_y_P=1.85, K_y_D=2.0, K_y_DD=0.0, K_z_P=2.0, K_z_D=2.5, K_z_DD=0.0,
+    K_phi_P=36.0, K_phi_D=12.0, K_theta_P=36.0, K_theta_D=12.0, K_psi_P=9.0, K_psi_D=6.0,
+    K_I=(0.3, 0.3, 0.5), integral_limit=3.0, feedforward=True, tilt_max=math.radians(35.0),
+)  # fmt: skip
+"""The mission controller: Eq. 29-30's structure with gains for a 250 Hz loop (the MC_* defaults).
+
+Table 3's K_DD = 1 puts a step-to-step mode on the edge of stability (ERRATA Q2) and grows at 250 Hz;
+the attitude loop must be much faster than the position loop; the integral term rejects steady wind.
+"""
+
+
 @dataclass(frozen=True)
 class FlightSettings:
     """The autopilot's configuration, built from its parameters."""
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     """The vehicle model the autopilot believes (may differ from the plant)."""
-    gains: IntegratedPDGains = field(default_factory=IntegratedPDGains)
+    gains: IntegratedPDGains = MISSION_GAINS
     """Gains of the mission controller (Eq. 29-30 structure)."""
     cruise_speed: float = 3.0
     """Horizontal cruise speed of mission legs, m/s (MPC_XY_CRUISE)."""
@@ -463,6 +475,23 @@ class FlightController:
             return CommandResult(MAV_RESULT_DENIED, "speed 0 would never arrive")
         else:
             self._speed = min(speed, self.settings.max_speed)
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def reposition(self, pos_ned, yaw: float | None = None, speed: float | None = None) -> CommandResult:
+        """Fly to a NED point and hold there (DO_REPOSITION; PX4 switches to Hold). NaN keeps a coordinate."""
+        if not self._flying():
+            return CommandResult(MAV_RESULT_DENIED, "Reposition denied: not flying")
+        target = model_from_ned(pos_ned)
+        for i in range(3):
+            if not math.isfinite(target[i]):
+                target[i] = self.estimate.xi[i]
+        if target[2] < 0.5:
+            return CommandResult(MAV_RESULT_DENIED, "Reposition denied: target below 0.5 m above home")
+        psi = wrap_pi(-yaw) if yaw is not None and math.isfinite(yaw) else self._psi_hold
+        v = speed if speed is not None and math.isfinite(speed) and speed > 0 else None
+        self._set_mode(FlightMode.HOLD)
+        self._plan = []
+        self._goto(target, psi, self.settings.acceptance_radius, speed=None if v is None else min(v, self.settings.max_speed))
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def offboard_setpoint(self, pos_ned, vel_ned, yaw: float | None, wall_time: float) -> None:

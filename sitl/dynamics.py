@@ -55,7 +55,7 @@ def neutral_env() -> np.ndarray:
     return env
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def motor_response(w0, w_cmd, tau, t, w, wd):
     """Rotor speeds w and their rates wd at time t after a step command (exact first-order lag).
 
@@ -70,7 +70,7 @@ def motor_response(w0, w_cmd, tau, t, w, wd):
         wd[i] = (w_cmd[i] - w0[i]) * decay * inv_tau
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def rotor_wrench(w, wd, p, env, flags, out):
     """Thrust T (Eq. 7), body torques tau_B (Eq. 8, ERRATA E1) and omega_Gamma (Eq. 11) of rotor speeds w.
 
@@ -136,7 +136,7 @@ def f_quaternion(x, wr, p, env, out):
     out[QNU + 2] = dr
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def f_newton_euler(x, wr, p, env, out):
     """Newton-Euler in Euler angles: Eq. 21 for xi, Eq. 11 for nu, eta_dot = W_eta^-1 nu (Eq. 4)."""
     phi, theta, psi = x[EETA], x[EETA + 1], x[EETA + 2]
@@ -152,7 +152,7 @@ def f_newton_euler(x, wr, p, env, out):
     out[ERATE + 2] = dr
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def f_euler_lagrange(x, wr, p, env, out):
     """Euler-Lagrange: eta_ddot = J^-1 (W_eta^T tau - C eta_dot) (Eq. 16, 19, 20; ERRATA E6, E7)."""
     phi, theta, psi = x[EETA], x[EETA + 1], x[EETA + 2]

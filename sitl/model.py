@@ -52,45 +52,44 @@ class QuadState:
     """Rotor speeds, rad/s."""
 
 
-@njit(cache=True, error_model="numpy")
-def _noop(x):
-    pass
+_KIND = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
+_RK4_QUATERNION = make_rk4(dyn.f_quaternion, dyn.QUAT_STATE_SIZE)
+_RK4_NEWTON_EULER = make_rk4(dyn.f_newton_euler, dyn.EULER_STATE_SIZE)
+_RK4_EULER_LAGRANGE = make_rk4(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE)
 
 
-def _make_advance(f, n_state, post):
-    """A compiled loop of n RK4 steps with rotor commands w_cmd held (motor lag solved exactly)."""
-    rk4 = make_rk4(f, n_state)
+# One cached function for the three formulations: Numba caches a module-level function together
+# with the closures it calls, so a new process loads it in well under a second instead of
+# compiling for seconds (closures alone are never cache hits).
+@njit(error_model="numpy", cache=True)
+def _advance(kind, x, w, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
+    """n RK4 steps with rotor commands w_cmd held (motor lag solved exactly); False if x became non-finite."""
+    k1, k2, k3, k4, xs = stages
+    u0, uh, u1 = wrench
+    tau = p[P_MOTOR_TAU]
+    for _ in range(n):
+        # The rotor wrench at the three times RK4 samples: t, t + dt/2, t + dt.
+        dyn.motor_response(w, w_cmd, tau, 0.0, wbuf, wdbuf)
+        dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u0)
+        dyn.motor_response(w, w_cmd, tau, 0.5 * dt, wbuf, wdbuf)
+        dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, uh)
+        dyn.motor_response(w, w_cmd, tau, dt, wbuf, wdbuf)
+        dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u1)
+        if kind == 0:
+            _RK4_QUATERNION(x, u0, uh, u1, p, env, dt, k1, k2, k3, k4, xs)
+            dyn.normalize_quaternion(x)
+        elif kind == 1:
+            _RK4_NEWTON_EULER(x, u0, uh, u1, p, env, dt, k1, k2, k3, k4, xs)
+        else:
+            _RK4_EULER_LAGRANGE(x, u0, uh, u1, p, env, dt, k1, k2, k3, k4, xs)
+        for i in range(4):
+            w[i] = wbuf[i]
+    finite = True
+    for i in range(x.shape[0]):
+        finite = finite and math.isfinite(x[i])
+    return finite
 
-    @njit(error_model="numpy")
-    def advance(x, w, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
-        k1, k2, k3, k4, xs = stages
-        u0, uh, u1 = wrench
-        tau = p[P_MOTOR_TAU]
-        for _ in range(n):
-            # The rotor wrench at the three times RK4 samples: t, t + dt/2, t + dt.
-            dyn.motor_response(w, w_cmd, tau, 0.0, wbuf, wdbuf)
-            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u0)
-            dyn.motor_response(w, w_cmd, tau, 0.5 * dt, wbuf, wdbuf)
-            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, uh)
-            dyn.motor_response(w, w_cmd, tau, dt, wbuf, wdbuf)
-            dyn.rotor_wrench(wbuf, wdbuf, p, env, flags, u1)
-            rk4(x, u0, uh, u1, p, env, dt, k1, k2, k3, k4, xs)
-            post(x)
-            for i in range(4):
-                w[i] = wbuf[i]
-        finite = True
-        for i in range(n_state):
-            finite = finite and math.isfinite(x[i])
-        return finite
 
-    return advance
-
-
-_ADVANCE = {
-    Formulation.QUATERNION: _make_advance(dyn.f_quaternion, dyn.QUAT_STATE_SIZE, dyn.normalize_quaternion),
-    Formulation.NEWTON_EULER: _make_advance(dyn.f_newton_euler, dyn.EULER_STATE_SIZE, _noop),
-    Formulation.EULER_LAGRANGE: _make_advance(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE, _noop),
-}
 _DERIVATIVE = {
     Formulation.QUATERNION: dyn.f_quaternion,
     Formulation.NEWTON_EULER: dyn.f_newton_euler,
@@ -147,7 +146,7 @@ class QuadModel:
         )
         quat = self.options.formulation is Formulation.QUATERNION
         self._n = dyn.QUAT_STATE_SIZE if quat else dyn.EULER_STATE_SIZE
-        self._advance = _ADVANCE[self.options.formulation]
+        self._kind = _KIND[self.options.formulation]
         self._f = _DERIVATIVE[self.options.formulation]
         self._stages = make_stages(self._n)
         self._wrench = tuple(np.zeros(dyn.WRENCH_SIZE) for _ in range(3))
@@ -193,7 +192,8 @@ class QuadModel:
     def step(self, w_cmd, n: int = 1) -> None:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         np.clip(np.asarray(w_cmd, dtype=float), 0.0, self._p[P_WMAX], out=self.w_cmd)
-        ok = self._advance(
+        ok = _advance(
+            self._kind,
             self.x, self.w, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
         )
         self.steps += n

@@ -1,0 +1,417 @@
+"""The autopilot process: the flight controller between the simulator link and the ground stations.
+
+One single-threaded loop waits (``selectors``) on the simulator socket and every ground-station
+socket. A state datagram from the SITL is served first and at once:
+
+    estimate -> FlightController.step -> HIL_ACTUATOR_CONTROLS -> Telemetry.tick(sim time)
+
+The answer goes out before the telemetry is built, so the SITL integrates the next period on
+the other core while this process sends its streams. Then ground-station messages are dispatched
+by type (PARAM_* to the parameter protocol; COMMAND_*, SET_MODE, SET_POSITION_TARGET_LOCAL_NED
+and FILE_TRANSFER_PROTOCOL to the command protocol; MISSION_* to the mission protocol; HEARTBEAT
+to the link's bookkeeping; PING answered; REQUEST_DATA_STREAM and anything else ignored), and
+every ``WALL_TICK_S`` the wall-clock duties run: protocol time-outs and paced parameter streams,
+TCP reconnection, the simulator link's health, the HEARTBEAT fallback.
+
+Parameters: a SIM_* change is relayed to the SITL; any other change rebuilds the flight
+controller's settings. A PARAM_VALUE the SITL sends by itself (a push that ended, a scenario
+event) updates the vehicle's copy and is announced to the ground stations.
+
+Time spent per control period is measured (``LoopStats``) and printed at exit.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import selectors
+import signal
+import socket
+import struct
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.flight import FlightController
+from autopilot.mavlink.commands import CommandProtocol
+from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, open_links
+from autopilot.mavlink.mission_protocol import MissionProtocol
+from autopilot.mavlink.modes import Profile
+from autopilot.mavlink.params_protocol import ParamProtocol
+from autopilot.mavlink.simlink import SITL_BASE_PORT, SimLink
+from autopilot.mavlink.telemetry import Telemetry
+from autopilot.parameters import ParamError, ParamStore
+from autopilot.storage import StateDir
+
+log = logging.getLogger(__name__)
+
+COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+WALL_TICK_S = 0.005
+"""Period of the wall-clock duties (parameter streams are paced in 10 ms chunks)."""
+SELECT_TIMEOUT_S = 0.05
+"""Longest wait in the selector; signals wake it at once (set_wakeup_fd)."""
+
+_PARAM_MSGS = ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET")
+_COMMAND_MSGS = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_POSITION_TARGET_LOCAL_NED", "FILE_TRANSFER_PROTOCOL")
+_MISSION_MSGS = (
+    "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
+    "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+    "MISSION_REQUEST_PARTIAL_LIST", "MISSION_WRITE_PARTIAL_LIST",
+)  # fmt: skip
+
+
+def default_state_dir(instance: int) -> Path:
+    """$XDG_STATE_HOME/quadsim/vehicle-{N+1}, or ~/.local/state/quadsim/vehicle-{N+1}."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "quadsim" / f"vehicle-{instance + 1}"
+
+
+@dataclass(frozen=True)
+class AppConfig:
+    """How one autopilot process is set up (the command line, checked)."""
+
+    instance: int = 0
+    """Instance N: system id N + 1, default ports from N (CONVENTIONS.md)."""
+    endpoints: tuple[Endpoint, ...] | None = None
+    """Ground-station links; None = the default ones (14550 and 14540 + N)."""
+    profile: Profile = Profile.PX4
+    """The identity presented to ground stations."""
+    state_dir: Path | None = None
+    """Where parameters and the mission persist; None = ``default_state_dir(instance)``."""
+    sim_port: int | None = None
+    """The SITL's UDP port; None = 4560 + N."""
+    sim_host: str = "127.0.0.1"
+    """The SITL's address."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.instance <= 254:
+            raise ValueError(f"instance must be 0..254 (system id 1..255), got {self.instance}")
+        if self.sim_port is not None and not 1 <= self.sim_port <= 65535:
+            raise ValueError(f"simulator port must be 1..65535, got {self.sim_port}")
+
+    @property
+    def sysid(self) -> int:
+        return self.instance + 1
+
+    @property
+    def links(self) -> tuple[Endpoint, ...]:
+        return tuple(default_endpoints(self.instance)) if self.endpoints is None else self.endpoints
+
+    @property
+    def sitl_port(self) -> int:
+        return SITL_BASE_PORT + self.instance if self.sim_port is None else self.sim_port
+
+    @property
+    def state_path(self) -> Path:
+        return default_state_dir(self.instance) if self.state_dir is None else Path(self.state_dir)
+
+
+@dataclass
+class LoopStats:
+    """Where the time of the control periods goes (perf_counter ns, summed over ``steps``)."""
+
+    steps: int = 0
+    decode_ns: int = 0
+    """Reading and decoding the state datagram into an Estimate."""
+    step_ns: int = 0
+    """FlightController.step."""
+    answer_ns: int = 0
+    """Framing and sending HIL_ACTUATOR_CONTROLS."""
+    telemetry_ns: int = 0
+    """Telemetry.tick (events and streams due)."""
+    wait_ns: int = 0
+    """Blocked in the selector (waiting for the SITL or a ground station)."""
+    gcs_msgs: int = 0
+    """Ground-station messages dispatched."""
+    gcs_ns: int = 0
+    """Time spent on them."""
+    started: float = field(default_factory=time.perf_counter)
+    cpu_started: float = field(default_factory=lambda: _cpu_seconds())
+
+    def cpu_per_step_us(self) -> float:
+        """Process CPU time (user + system) per control step since the start, us."""
+        return (_cpu_seconds() - self.cpu_started) / max(self.steps, 1) * 1e6
+
+    def summary(self) -> str:
+        """Section times are wall clock and include being preempted (a sent datagram wakes the SITL,
+        which may run on this core first); the CPU time per step is what this process itself costs."""
+        n = max(self.steps, 1)
+        wall = time.perf_counter() - self.started
+        us = lambda ns: ns / n / 1000.0  # noqa: E731
+        busy = self.decode_ns + self.step_ns + self.answer_ns + self.telemetry_ns
+        return (
+            f"{self.steps} control steps in {wall:.2f} s wall; per step: decode {us(self.decode_ns):.1f} us, "
+            f"flight.step {us(self.step_ns):.1f} us, answer {us(self.answer_ns):.1f} us, telemetry "
+            f"{us(self.telemetry_ns):.1f} us (sum {us(busy):.1f} us), waiting {us(self.wait_ns):.1f} us; "
+            f"{self.gcs_msgs} ground-station messages, {self.gcs_ns / max(self.gcs_msgs, 1) / 1000.0:.1f} us each; "
+            f"process CPU {self.cpu_per_step_us():.1f} us per step"
+        )
+
+
+class AutopilotApp:
+    """The autopilot process: owns the sockets, the flight controller and the protocols."""
+
+    def __init__(self, config: AppConfig, err: TextIO | None = None) -> None:
+        """Open everything; ValueError/OSError (with a clear message) if a link or folder cannot be opened."""
+        self.config = config
+        self.err = err if err is not None else sys.stderr
+        self.sysid = config.sysid
+        self.profile = config.profile
+        self.stats = LoopStats()
+        self.ignored = 0
+        """Ground-station messages no protocol handles (REQUEST_DATA_STREAM, other ids, not for us)."""
+        self.handler_errors = 0
+        """Messages whose handler raised (logged; the loop goes on)."""
+        self._stop = False
+        self._step_failures = 0
+
+        self.state = StateDir(config.state_path)
+        self.store = ParamStore(self.state, sysid=self.sysid)
+        self.flight = FlightController(self.store.flight_settings())
+        self.selector = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self.selector.register(self._wake_r, selectors.EVENT_READ, "wake")
+        vehicle = self.flight.settings.vehicle
+        self.sim = SimLink(
+            self.sysid, config.sitl_port, host=config.sim_host, w_max=vehicle.w_max, g=vehicle.g,
+            sim_params=self.store.sim_items, on_origin=self.flight.set_home,
+            on_param_value=self._sim_param_value, on_health=self._sim_health,
+        )  # fmt: skip
+        self.selector.register(self.sim.fileno(), selectors.EVENT_READ, "sim")
+        try:
+            self.links = LinkSet(open_links(config.links, self.sysid, COMPONENT_ID), self.selector)
+        except BaseException:
+            self.sim.close()
+            raise
+        self.missions = MissionProtocol(
+            self.state, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
+            on_mission_changed=self._mission_changed, on_set_current=self.flight.set_current_item,
+            current_seq=lambda: self.flight.mission_seq,
+        )  # fmt: skip
+        self.telemetry = Telemetry(
+            self.flight, self.links.broadcast, self.send, self.sysid, COMPONENT_ID, self.profile,
+            sim_healthy=lambda: self.sim.healthy, mission=lambda: self.missions.mission,
+        )  # fmt: skip
+        self.params = ParamProtocol(self.store, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
+                                    self.profile, on_change=self._param_changed)  # fmt: skip
+        self.commands = CommandProtocol(self.flight, self.store, self.telemetry, self.send, self.links.broadcast,
+                                        self.sysid, COMPONENT_ID, self.profile)  # fmt: skip
+        if len(self.missions.mission.items) > 0:
+            self.flight.set_mission(self.missions.mission)
+        self._dispatch: dict[str, Any] = {}
+        for kind in _PARAM_MSGS:
+            self._dispatch[kind] = self.params.handle
+        for kind in _COMMAND_MSGS:
+            self._dispatch[kind] = self.commands.handle
+        for kind in _MISSION_MSGS:
+            self._dispatch[kind] = self.missions.handle
+
+    # ------------------------------------------------------------------ wiring
+
+    def send(self, msg: Any, link: Link) -> None:
+        """Reply on one link."""
+        link.send(msg)
+
+    def describe(self) -> str:
+        """One line about what this process is and where it talks."""
+        links = ", ".join(link.name for link in self.links.links) or "none"
+        return (f"quad-autopilot vehicle {self.sysid} ({self.profile.name.lower()} profile): simulator "
+                f"{self.config.sim_host}:{self.config.sitl_port}, links {links}, state {self.state.path}")  # fmt: skip
+
+    def _param_changed(self, name: str, value: float) -> None:
+        if self.store.definition(name).relay_to_sitl:
+            self.sim.relay_param(name, value)
+            return
+        self.flight.update_settings(self.store.flight_settings())
+        vehicle = self.flight.settings.vehicle
+        self.sim.w_max = vehicle.w_max
+        self.sim.g = vehicle.g
+
+    def _sim_param_value(self, name: str, value: float) -> None:
+        """The SITL's applied value of a SIM_* parameter: keep the vehicle's copy in step."""
+        if name not in self.store or not self.store.definition(name).relay_to_sitl:
+            return
+        if _f32(self.store.get(name)) == _f32(value):
+            return
+        try:
+            self.store.set(name, value, persist=False)  # the simulator's own change (an event ended) is not the user's
+        except ParamError as exc:
+            log.warning("simulator reports %s = %g, which the autopilot refuses: %s", name, value, exc)
+            return
+        self.params.notify(name)
+
+    def _sim_health(self, healthy: bool) -> None:
+        self.telemetry.sim_health_changed(healthy)
+
+    def _mission_changed(self, mission: Any) -> None:
+        self.flight.set_mission(mission)
+        self.telemetry.mission_changed()
+
+    # ------------------------------------------------------------------ the loop
+
+    def request_stop(self) -> None:
+        """Ask the loop to end (signal-safe)."""
+        self._stop = True
+        try:
+            self._wake_w.send(b"\0")
+        except OSError:
+            pass
+
+    def run(self) -> int:
+        """Serve until SIGINT/SIGTERM or ``request_stop``; returns the exit status (0)."""
+        previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                previous[sig] = signal.signal(sig, lambda *_: self.request_stop())
+            except ValueError:  # not the main thread: the caller stops us with request_stop()
+                pass
+        try:
+            self._loop()
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self.close()
+        return 0
+
+    def _loop(self) -> None:
+        select = self.selector.select
+        perf = time.perf_counter_ns
+        stats = self.stats
+        next_wall = 0.0
+        load_t0, load_wait0 = time.monotonic(), 0
+        stats.started, stats.cpu_started = time.perf_counter(), _cpu_seconds()
+        while not self._stop:
+            t0 = perf()
+            events = select(SELECT_TIMEOUT_S)
+            stats.wait_ns += perf() - t0
+            for key, _ in events:
+                data = key.data
+                if data == "sim":
+                    self._on_sim()
+                elif data == "wake":
+                    try:
+                        self._wake_r.recv(64)
+                    except OSError:
+                        pass
+                else:
+                    self._on_link(key.fileobj, data)
+            now = time.monotonic()
+            if now >= next_wall:
+                next_wall = now + WALL_TICK_S
+                self._wall_tick()
+                if now - load_t0 >= 1.0:
+                    waited = stats.wait_ns - load_wait0
+                    self.telemetry.load_permille = int(1000 * max(0.0, 1.0 - waited / 1e9 / (now - load_t0)))
+                    load_t0, load_wait0 = now, stats.wait_ns
+
+    def _on_sim(self) -> None:
+        perf = time.perf_counter_ns
+        stats = self.stats
+        t0 = perf()
+        state = self.sim.read()
+        t1 = perf()
+        stats.decode_ns += t1 - t0
+        if state is None:
+            return
+        t_usec, est = state
+        flight = self.flight
+        try:
+            w = flight.step(est, time.monotonic())
+        except Exception:  # noqa: BLE001 - a flight-code bug must not take the process and its links down
+            w = self._step_failed()
+        t2 = perf()
+        self.sim.answer(t_usec, w, flight.armed)
+        t3 = perf()
+        self.telemetry.tick(t_usec, w)
+        t4 = perf()
+        stats.steps += 1
+        stats.step_ns += t2 - t1
+        stats.answer_ns += t3 - t2
+        stats.telemetry_ns += t4 - t3
+
+    def _step_failed(self) -> np.ndarray:
+        self._step_failures += 1
+        if self._step_failures <= 3:
+            log.exception("FlightController.step failed; rotors commanded off")
+            self.telemetry.statustext("Flight controller error: rotors off (see the autopilot log)",
+                                      mavlink.MAV_SEVERITY_EMERGENCY)  # fmt: skip
+        return np.zeros(4)
+
+    def _on_link(self, sock: Any, link: Link) -> None:
+        perf = time.perf_counter_ns
+        t0 = perf()
+        msgs = self.links.read(sock, link)
+        for msg in msgs:
+            self._dispatch_msg(msg, link)
+        self.stats.gcs_msgs += len(msgs)
+        self.stats.gcs_ns += perf() - t0
+
+    def _dispatch_msg(self, msg: Any, link: Link) -> None:
+        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPONENT_ID:
+            self.ignored += 1  # our own packet looped back (a udpin peer echoing)
+            return
+        kind = msg.get_type()
+        try:
+            handler = self._dispatch.get(kind)
+            if handler is not None:
+                if not handler(msg, link):
+                    self.ignored += 1
+            elif kind == "HEARTBEAT":
+                link.note_heartbeat(msg, time.monotonic())
+            elif kind == "PING":
+                self._ping(msg, link)
+            else:
+                self.ignored += 1  # REQUEST_DATA_STREAM (streams are set per message), telemetry of others, ...
+        except Exception:  # noqa: BLE001 - one bad message must not stop the vehicle
+            self.handler_errors += 1
+            log.exception("handling %s from %d/%d failed", kind, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _ping(self, msg: Any, link: Link) -> None:
+        # A request has target 0/0; the answer echoes seq and time_usec, addressed to the requester.
+        if msg.target_system == 0 and msg.target_component == 0:
+            link.send(mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+        else:
+            self.ignored += 1
+
+    def _wall_tick(self) -> None:
+        self.sim.tick()
+        self.params.tick()
+        self.missions.tick()
+        self.links.tick(time.monotonic())
+        self.telemetry.wall_tick()
+
+    def close(self) -> None:
+        """Close every socket (idempotent)."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        self.links.close()
+        for obj in (self.sim.fileno(), self._wake_r):
+            try:
+                self.selector.unregister(obj)
+            except (KeyError, ValueError):
+                pass
+        self.sim.close()
+        self._wake_r.close()
+        self._wake_w.close()
+        self.selector.close()
+
+
+def _cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def _f32(x: float) -> float:
+    try:
+        return struct.unpack("<f", struct.pack("<f", x))[0]
+    except OverflowError:
+        return math.copysign(math.inf, x)

@@ -1,0 +1,117 @@
+"""``quad-autopilot``: the autopilot process of one simulated vehicle.
+
+    quad-autopilot --instance N [--out CONN ...] [--no-default-links] [--autopilot px4|generic]
+                   [--state-dir DIR] [--sim-port P]
+
+Exit status: 0 after SIGINT/SIGTERM, 2 for bad arguments, 1 if a link or the state folder
+cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from autopilot.mavlink.links import Endpoint, default_endpoints, parse_endpoint
+from autopilot.mavlink.modes import Profile
+from autopilot.mavlink.simlink import SITL_BASE_PORT
+
+
+def _instance(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"instance must be an integer, got {text!r}") from None
+    if not 0 <= n <= 254:
+        raise argparse.ArgumentTypeError(f"instance must be 0..254 (system id = instance + 1), got {n}")
+    return n
+
+
+def _port(text: str) -> int:
+    try:
+        p = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 1 <= p <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be 1..65535, got {p}")
+    return p
+
+
+def _endpoint(text: str) -> Endpoint:
+    try:
+        return parse_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _profile(text: str) -> Profile:
+    try:
+        return Profile.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="quad-autopilot",
+        description="The autopilot of a simulated quadcopter: flies the SITL (quad-sitl) and talks MAVLink 2 "
+        "to ground stations (QGroundControl, MAVProxy, MAVSDK, pymavlink) like a real vehicle.",
+    )
+    p.add_argument("--instance", "-I", type=_instance, default=0,
+                   help="instance N: system id N+1, simulator port 4560+N, API link 14540+N (default 0)")
+    p.add_argument("--out", action="append", type=_endpoint, default=[], metavar="CONN",
+                   help="add a ground-station link: udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT or "
+                   "tcp:HOST:PORT (repeatable)")
+    p.add_argument("--no-default-links", action="store_true",
+                   help="do not open the default links (udpout 127.0.0.1:14550 and 127.0.0.1:14540+N)")
+    p.add_argument("--autopilot", type=_profile, default=Profile.PX4, metavar="px4|generic",
+                   help="identity toward ground stations: px4 (default; what QGC, MAVSDK and MAVProxy all fly) "
+                   "or generic (plain MAVLink)")
+    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                   help="where parameters and the mission persist "
+                   "(default $XDG_STATE_HOME or ~/.local/state, then quadsim/vehicle-{N+1})")
+    p.add_argument("--sim-port", type=_port, default=None, metavar="P", help="the SITL's UDP port (default 4560+N)")
+    p.add_argument("--verbose", "-v", action="store_true", help="log more (link events, parameter relays)")
+    return p  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the autopilot; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on bad arguments, 0 on --help
+        return int(exc.code or 0)
+    endpoints = ([] if args.no_default_links else default_endpoints(args.instance)) + list(args.out)
+    if not endpoints:
+        parser.print_usage(sys.stderr)
+        print("quad-autopilot: error: --no-default-links without --out leaves no ground-station link", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="quad-autopilot: %(levelname)s: %(message)s")  # fmt: skip
+
+    # Imported here: the flight code (numba kernels) loads only when there is something to run.
+    from autopilot.app import AppConfig, AutopilotApp
+
+    config = AppConfig(
+        instance=args.instance, endpoints=tuple(endpoints), profile=args.autopilot, state_dir=args.state_dir,
+        sim_port=args.sim_port if args.sim_port is not None else SITL_BASE_PORT + args.instance,
+    )  # fmt: skip
+    try:
+        app = AutopilotApp(config)
+    except (OSError, ValueError) as exc:
+        print(f"quad-autopilot: error: {exc}", file=sys.stderr)
+        return 1
+    print(app.describe(), file=sys.stderr, flush=True)
+    status = app.run()
+    sim = app.sim.stats
+    print(f"quad-autopilot: stopped. {app.stats.summary()}; simulator link: {sim.states} states, "
+          f"{sim.duplicates} re-sent, {sim.malformed} malformed, {sim.reconnects} (re)connections; "
+          f"ground-station links: {app.links.malformed} malformed packets dropped", file=sys.stderr, flush=True)
+    return status
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,610 @@
+"""The vehicle's ground-station links: UDP and TCP endpoints speaking MAVLink 2.
+
+Each link is one endpoint given as a pymavlink-style connection string:
+
+- ``udpout:HOST:PORT``: sends to HOST:PORT from its own socket (an ephemeral
+  port) and reads the replies arriving there, as PX4 SITL does toward 14550 and
+  14540 + N: QGroundControl and MAVSDK learn the vehicle's address from its
+  packets and answer to it.
+- ``udpin:HOST:PORT`` (also ``udp:``, pymavlink's default direction): listens on
+  HOST:PORT and sends to every peer it has heard from.
+- ``tcpin:HOST:PORT``: listens for TCP clients (any number) and serves each.
+- ``tcp:HOST:PORT``: connects to a TCP server, and reconnects every second
+  while it is away.
+
+Every link has its own ``MAVLink`` encoder, so its sequence numbers count its
+own packets (ground stations measure loss per link from them). Reading is
+non-blocking and driven by the application's selector. A datagram (or stream
+bytes) that is not valid MAVLink is dropped and counted in ``stats.malformed``;
+a UDP datagram is parsed on its own, so a cut frame cannot spoil the next one.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import math
+import select
+import selectors
+import socket
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger(__name__)
+
+GCS_PORT = 14550
+"""The ground-station port every instance sends to (CONVENTIONS.md)."""
+API_BASE_PORT = 14540
+"""The API (MAVSDK) port of instance N is API_BASE_PORT + N."""
+MAX_UDP_PEERS = 16
+"""A udpin link keeps sending to the most recent peers it heard from, at most this many."""
+TCP_OUTBUF_LIMIT = 1 << 20
+"""A TCP client that lets this many bytes pile up unsent is dropped (it stopped reading)."""
+TCP_RECONNECT_S = 1.0
+"""A ``tcp:`` link retries its connection this often (wall clock)."""
+READ_BURST = 64
+"""Datagrams read from one socket per readiness event, so one busy peer cannot stall the loop."""
+
+_MAGIC_V2 = 0xFD
+_IFLAG_SIGNED = 0x01
+
+
+def crc16(data, initial: int = 0xFFFF) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` (any bytes-like object), continuing from ``initial``.
+
+    pymavlink's own choice of implementation: fastcrc's (~0.1 us per frame) when installed.
+    """
+    if mavlink.mcrf4xx is not None:
+        return mavlink.mcrf4xx(data, initial)
+    crc = mavlink.x25crc()  # pragma: no cover - pure Python, ~15 us per frame
+    crc.crc = initial
+    crc.accumulate(bytes(data))
+    return crc.crc
+
+
+def resequence(frame: bytearray, seq: int, crc_extra: bytes) -> None:
+    """Give an unsigned MAVLink 2 frame another sequence number (and the CRC that goes with it)."""
+    frame[4] = seq
+    crc = crc16(crc_extra, crc16(memoryview(frame)[1:-2]))
+    frame[-2] = crc & 0xFF
+    frame[-1] = crc >> 8
+
+
+_SCHEMES = ("udpout", "udpin", "udp", "tcpin", "tcp")
+_FORMS = "udpout:HOST:PORT, udpin:HOST:PORT, udp:HOST:PORT, tcpin:HOST:PORT or tcp:HOST:PORT"
+
+
+@dataclass
+class LinkStats:
+    """Traffic counters of one link."""
+
+    received: int = 0
+    """Valid MAVLink messages received."""
+    malformed: int = 0
+    """Datagrams or byte runs dropped as not valid MAVLink (bad prefix, CRC, length, unknown id)."""
+    sent: int = 0
+    """Packets sent (to each peer counted once)."""
+    send_errors: int = 0
+    """Packets the operating system refused, or dropped for a client that stopped reading."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string."""
+
+    scheme: str
+    """One of udpout, udpin, tcpin, tcp (``udp`` is normalised to udpin)."""
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.scheme}:{self.host}:{self.port}"
+
+
+def parse_endpoint(text: str) -> Endpoint:
+    """Parse ``SCHEME:HOST:PORT`` (``SCHEME://HOST:PORT`` also accepted); ValueError says what is wrong."""
+    raw = text.strip()
+    scheme, sep, rest = raw.partition(":")
+    if not sep or scheme.lower() not in _SCHEMES:
+        raise ValueError(f"link {text!r}: expected {_FORMS}")
+    scheme = scheme.lower()
+    if rest.startswith("//"):
+        rest = rest[2:]
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"link {text!r}: expected {_FORMS}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"link {text!r}: port {port_text!r} is not a number") from None
+    scheme = "udpin" if scheme == "udp" else scheme
+    listening = scheme in ("udpin", "tcpin")
+    if not (0 if listening else 1) <= port <= 65535:  # a listener on port 0 gets a free port from the OS
+        raise ValueError(f"link {text!r}: port {port} outside {'0' if listening else '1'}..65535")
+    return Endpoint(scheme, host, port)
+
+
+def default_endpoints(instance: int) -> list[Endpoint]:
+    """The default links of instance N: the ground-station port 14550 and the API port 14540 + N."""
+    return [Endpoint("udpout", "127.0.0.1", GCS_PORT), Endpoint("udpout", "127.0.0.1", API_BASE_PORT + instance)]
+
+
+def _resolve(ep: Endpoint) -> tuple[str, int]:
+    try:
+        info = socket.getaddrinfo(ep.host, ep.port, socket.AF_INET, socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise OSError(f"link {ep}: cannot resolve host {ep.host!r} ({exc})") from None
+    return info[0][4][0], ep.port
+
+
+class _Parser:
+    """A MAVLink parser for one byte source; counts what it drops."""
+
+    def __init__(self, stats: LinkStats) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True  # bad bytes come back as BAD_DATA instead of raising
+        self._stats = stats
+
+    def feed(self, data: bytes, datagram: bool) -> list:
+        """The valid messages in ``data``; a datagram's leftover partial frame is dropped."""
+        mav = self._mav
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink can raise from a field it cannot convert
+            self._stats.malformed += 1
+            self._reset()
+            return []
+        out = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self._stats.malformed += 1
+            else:
+                out.append(m)
+        if datagram and mav.buf_len() > 0:
+            self._stats.malformed += 1
+            self._reset()
+        self._stats.received += len(out)
+        return out
+
+    def _reset(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+class Link:
+    """One ground-station endpoint with its own encoder (sysid, compid, sequence numbers)."""
+
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int) -> None:
+        self.endpoint = endpoint
+        self.name = str(endpoint)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.stats = LinkStats()
+        self.last_gcs_heartbeat: float | None = None
+        """Wall-clock (time.monotonic) time of the last HEARTBEAT of type GCS on this link."""
+        self.gcs_systems: dict[int, float] = {}
+        """System id of each ground station heard on this link -> time of its last HEARTBEAT."""
+
+    # what the application calls
+
+    def sockets(self) -> list[socket.socket]:
+        """The sockets to watch for reading right now."""
+        raise NotImplementedError
+
+    def read(self, sock: socket.socket) -> list:
+        """Messages from ``sock`` (readable), without blocking."""
+        raise NotImplementedError
+
+    def send(self, msg) -> None:
+        """Pack ``msg`` with this link's encoder (its next sequence number) and send it."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        self.write(buf)
+
+    def write(self, buf: bytes) -> None:
+        """Send already framed bytes."""
+        raise NotImplementedError
+
+    def tick(self, now: float) -> None:
+        """Wall-clock duties (TCP reconnection)."""
+
+    def close(self) -> None:
+        """Close every socket of the link."""
+
+    def note_heartbeat(self, msg, now: float) -> None:
+        """Bookkeeping of a received HEARTBEAT (ground-station presence on this link)."""
+        if msg.type == mavlink.MAV_TYPE_GCS:
+            self.last_gcs_heartbeat = now
+            self.gcs_systems[msg.get_srcSystem()] = now
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name}>"
+
+
+class UdpLink(Link):
+    """``udpout`` (fixed destination, replies read on the same socket) or ``udpin`` (listen, learn peers)."""
+
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int) -> None:
+        super().__init__(endpoint, sysid, compid)
+        addr = _resolve(endpoint)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._listen = endpoint.scheme == "udpin"
+        self._peers: dict[tuple[str, int], float] = {}
+        if self._listen:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                self._sock.bind(addr)
+            except OSError as exc:
+                self._sock.close()
+                raise OSError(f"link {endpoint}: cannot listen on {addr[0]}:{addr[1]} ({exc.strerror or exc})") from None
+        else:
+            self._dest = addr
+            # Bound now (not at the first send) so the source port, which ground stations answer to, is fixed.
+            self._sock.bind(("127.0.0.1" if addr[0].startswith("127.") else "0.0.0.0", 0))
+        self._parser = _Parser(self.stats)
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """The socket's own (host, port)."""
+        return self._sock.getsockname()
+
+    @property
+    def peers(self) -> list[tuple[str, int]]:
+        """Where the link sends: its destination (udpout) or the peers heard from (udpin)."""
+        return list(self._peers) if self._listen else [self._dest]
+
+    def sockets(self) -> list[socket.socket]:
+        return [self._sock]
+
+    def read(self, sock: socket.socket) -> list:
+        out: list = []
+        for _ in range(READ_BURST):
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from an earlier send: nobody listens there yet
+                continue
+            if self._listen:
+                self._learn(addr)
+            out.extend(self._parser.feed(data, datagram=True))
+        return out
+
+    def _learn(self, addr: tuple[str, int]) -> None:
+        peers = self._peers
+        peers.pop(addr, None)
+        peers[addr] = time.monotonic()
+        while len(peers) > MAX_UDP_PEERS:
+            del peers[next(iter(peers))]  # the longest silent
+
+    def write(self, buf: bytes) -> None:
+        targets = self._peers if self._listen else (self._dest,)
+        for addr in targets:
+            try:
+                self._sock.sendto(buf, addr)
+                self.stats.sent += 1
+            except OSError:
+                self.stats.send_errors += 1
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class _TcpConn:
+    """One TCP stream: its socket, its parser, its unsent bytes."""
+
+    def __init__(self, sock: socket.socket, stats: LinkStats) -> None:
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock = sock
+        self.parser = _Parser(stats)
+        self.out = bytearray()
+        self.alive = True
+
+    def read(self) -> list:
+        try:
+            data = self.sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            self.alive = False
+            return []
+        if not data:  # orderly close by the peer
+            self.alive = False
+            return []
+        return self.parser.feed(data, datagram=False)
+
+    def write(self, buf: bytes, stats: LinkStats) -> None:
+        # Whole frames only: a frame that does not fit waits in ``out``, so the stream stays framed.
+        self.out += buf
+        try:
+            n = self.sock.send(self.out)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            self.alive = False
+            stats.send_errors += 1
+            return
+        del self.out[:n]
+        stats.sent += 1
+        if len(self.out) > TCP_OUTBUF_LIMIT:
+            log.warning("TCP client %s stopped reading; dropping it", _peer_name(self.sock))
+            stats.send_errors += 1
+            self.alive = False
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+def _peer_name(sock: socket.socket) -> str:
+    try:
+        host, port = sock.getpeername()[:2]
+        return f"{host}:{port}"
+    except OSError:
+        return "?"
+
+
+class TcpServerLink(Link):
+    """``tcpin``: accepts any number of TCP clients; every client gets all telemetry."""
+
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int) -> None:
+        super().__init__(endpoint, sysid, compid)
+        addr = _resolve(endpoint)
+        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self._listen.bind(addr)
+            self._listen.listen(8)
+        except OSError as exc:
+            self._listen.close()
+            raise OSError(f"link {endpoint}: cannot listen on {addr[0]}:{addr[1]} ({exc.strerror or exc})") from None
+        self._listen.setblocking(False)
+        self._conns: dict[socket.socket, _TcpConn] = {}
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self._listen.getsockname()
+
+    @property
+    def clients(self) -> int:
+        """Number of connected clients."""
+        return len(self._conns)
+
+    def sockets(self) -> list[socket.socket]:
+        return [self._listen, *self._conns]
+
+    def read(self, sock: socket.socket) -> list:
+        if sock is self._listen:
+            try:
+                client, _ = self._listen.accept()
+            except OSError:
+                return []
+            self._conns[client] = _TcpConn(client, self.stats)
+            return []
+        conn = self._conns.get(sock)
+        if conn is None:
+            return []
+        msgs = conn.read()
+        if not conn.alive:
+            self._drop(conn)
+        return msgs
+
+    def write(self, buf: bytes) -> None:
+        for conn in list(self._conns.values()):
+            conn.write(buf, self.stats)
+            if not conn.alive:
+                self._drop(conn)
+
+    def _drop(self, conn: _TcpConn) -> None:
+        self._conns.pop(conn.sock, None)
+        conn.close()
+
+    def close(self) -> None:
+        for conn in list(self._conns.values()):
+            conn.close()
+        self._conns.clear()
+        self._listen.close()
+
+
+class TcpClientLink(Link):
+    """``tcp``: connects to a TCP server (non-blocking) and reconnects while it is away."""
+
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int) -> None:
+        super().__init__(endpoint, sysid, compid)
+        self._addr = _resolve(endpoint)
+        self._conn: _TcpConn | None = None
+        self._connecting: socket.socket | None = None
+        self._next_try = -math.inf
+        self.tick(time.monotonic())
+
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None
+
+    def sockets(self) -> list[socket.socket]:
+        return [self._conn.sock] if self._conn is not None else []
+
+    def read(self, sock: socket.socket) -> list:
+        conn = self._conn
+        if conn is None or sock is not conn.sock:
+            return []
+        msgs = conn.read()
+        if not conn.alive:
+            self._lost()
+        return msgs
+
+    def write(self, buf: bytes) -> None:
+        conn = self._conn
+        if conn is None:
+            return
+        conn.write(buf, self.stats)
+        if not conn.alive:
+            self._lost()
+
+    def tick(self, now: float) -> None:
+        if self._conn is not None:
+            return
+        if self._connecting is not None:
+            self._check_connect()
+            return
+        if now < self._next_try:
+            return
+        self._next_try = now + TCP_RECONNECT_S
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setblocking(False)
+        err = sock.connect_ex(self._addr)
+        if err in (0, errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EALREADY):
+            self._connecting = sock
+            self._check_connect()
+        else:
+            sock.close()
+
+    def _check_connect(self) -> None:
+        sock = self._connecting
+        assert sock is not None
+        _, writable, _ = select.select([], [sock], [], 0)
+        if not writable:
+            return
+        self._connecting = None
+        if sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) != 0:
+            sock.close()
+            return
+        self._conn = _TcpConn(sock, self.stats)
+        log.info("link %s connected", self.name)
+
+    def _lost(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+            log.info("link %s lost; reconnecting", self.name)
+
+    def close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._connecting is not None:
+            self._connecting.close()
+            self._connecting = None
+
+
+def open_link(endpoint: Endpoint | str, sysid: int, compid: int = 1) -> Link:
+    """Open one link; ValueError for a bad connection string, OSError if the socket cannot be opened."""
+    ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
+    if ep.scheme in ("udpout", "udpin"):
+        return UdpLink(ep, sysid, compid)
+    if ep.scheme == "tcpin":
+        return TcpServerLink(ep, sysid, compid)
+    return TcpClientLink(ep, sysid, compid)
+
+
+class LinkSet:
+    """All ground-station links of the vehicle, registered with the application's selector."""
+
+    def __init__(self, links: Iterable[Link], selector: selectors.BaseSelector) -> None:
+        self.links = list(links)
+        self._selector = selector
+        self._registered: dict[socket.socket, Link] = {}
+        self.sync()
+
+    def sync(self) -> None:
+        """Make the selector watch exactly the links' current sockets (TCP clients come and go)."""
+        want: dict[socket.socket, Link] = {}
+        for link in self.links:
+            for sock in link.sockets():
+                want[sock] = link
+        for sock in list(self._registered):
+            if sock not in want:
+                try:
+                    self._selector.unregister(sock)
+                except (KeyError, ValueError):  # already closed
+                    pass
+                del self._registered[sock]
+        for sock, link in want.items():
+            if sock not in self._registered:
+                self._selector.register(sock, selectors.EVENT_READ, link)
+                self._registered[sock] = link
+
+    def read(self, sock: socket.socket, link: Link) -> list:
+        """Messages from a readable socket of ``link``; keeps the selector in step with TCP clients."""
+        if isinstance(link, UdpLink):  # one fixed socket
+            return link.read(sock)
+        before = len(link.sockets())
+        msgs = link.read(sock)
+        if len(link.sockets()) != before:
+            self.sync()
+        return msgs
+
+    def broadcast(self, msg) -> None:
+        """Send ``msg`` on every link, each with its own sequence number.
+
+        The message is packed once; the other links get a copy with their sequence number and
+        its CRC patched in (~1 us instead of pymavlink's ~5 us pack per link).
+        """
+        links = self.links
+        if not links:
+            return
+        first = links[0]
+        buf = msg.pack(first.mav)
+        first.mav.seq = (first.mav.seq + 1) & 0xFF
+        first.write(buf)
+        if len(links) == 1:
+            return
+        extra = getattr(msg, "crc_extra", None)
+        if buf[0] != _MAGIC_V2 or buf[2] & _IFLAG_SIGNED or extra is None:
+            for link in links[1:]:
+                link.send(msg)
+            return
+        frame = bytearray(buf)
+        extra_byte = bytes((extra,))
+        for link in links[1:]:
+            mav = link.mav
+            resequence(frame, mav.seq, extra_byte)
+            mav.seq = (mav.seq + 1) & 0xFF
+            link.write(bytes(frame))
+
+    def tick(self, now: float) -> None:
+        """Wall-clock duties of every link."""
+        changed = False
+        for link in self.links:
+            before = len(link.sockets())
+            link.tick(now)
+            changed |= len(link.sockets()) != before
+        if changed:
+            self.sync()
+
+    def close(self) -> None:
+        for sock in list(self._registered):
+            try:
+                self._selector.unregister(sock)
+            except (KeyError, ValueError):
+                pass
+        self._registered.clear()
+        for link in self.links:
+            link.close()
+
+    @property
+    def malformed(self) -> int:
+        """Malformed packets dropped on all links."""
+        return sum(link.stats.malformed for link in self.links)
+
+
+def open_links(endpoints: Iterable[Endpoint], sysid: int, compid: int = 1,
+               opener: Callable[[Endpoint, int, int], Link] = open_link) -> list[Link]:  # fmt: skip
+    """Open every endpoint; on a failure the ones already open are closed before the OSError propagates."""
+    links: list[Link] = []
+    try:
+        for ep in endpoints:
+            links.append(opener(ep, sysid, compid))
+    except BaseException:
+        for link in links:
+            link.close()
+        raise
+    return links

@@ -1,0 +1,414 @@
+"""The autopilot's end of the simulator link (interfaces A): state in, rotor commands out.
+
+One UDP socket, connected to the SITL at 127.0.0.1:(4560 + N), so only the
+SITL's datagrams reach it. Per control period the SITL sends one datagram
+(HIGHRES_IMU + ATTITUDE + LOCAL_POSITION_NED); ``read`` turns the newest one
+into a ``flight.Estimate`` in the model frame and ``answer`` sends the
+HIL_ACTUATOR_CONTROLS that lets the SITL advance (lockstep).
+
+The per-period path is framed and parsed here directly from pymavlink's
+message definitions (payload layout, CRC extra), not through pymavlink's
+generic parser: ``MAVLink.parse_buffer`` costs ~21 us for the state datagram,
+the direct path ~4 us, and the whole budget for both processes is ~100 us
+per period. Every frame's CRC is still checked; anything that is not a
+well-formed MAVLink 2 frame is dropped and counted (``stats.malformed``).
+Frames other than the three state messages go through pymavlink's decoder.
+
+Also handled here: GPS_GLOBAL_ORIGIN (the home position), the relay of the
+SIM_* parameters (PARAM_SET to the SITL, checked by its PARAM_VALUE answer and
+re-sent if unanswered; all of them again whenever the SITL (re)appears), and
+the link's health on the wall clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numba import njit
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.flight import Estimate
+from autopilot.mavlink.links import crc16 as _crc16
+from sitl.equations import rotation_matrix
+from sitl.frames import GeoOrigin
+
+log = logging.getLogger(__name__)
+
+SITL_BASE_PORT = 4560
+"""The SITL of instance N listens on 127.0.0.1:(4560 + N) (CONVENTIONS.md)."""
+SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
+"""The SITL's component id on the simulator link (25)."""
+HEALTH_TIMEOUT_S = 1.0
+"""Wall-clock seconds without a state after which the simulator link is unhealthy."""
+RECONNECT_GAP_S = 1.0
+"""A state after more than this many wall-clock seconds of silence is a (re)connection."""
+HELLO_INTERVAL_S = 0.5
+"""While no state arrives, a HEARTBEAT goes to the SITL this often (it waits for a first packet)."""
+PARAM_RETRY_S = 0.5
+"""A relayed SIM_* PARAM_SET not answered by PARAM_VALUE within this time is sent again."""
+PARAM_MAX_TRIES = 5
+"""Sends of one relayed PARAM_SET before giving up (with a warning)."""
+ADOPTED_FROM_SITL = frozenset({"SIM_SPEEDUP"})
+"""SIM_* parameters the SITL's command line decides for the run: on (re)connection they are read
+from the SITL (PARAM_REQUEST_READ) instead of pushed to it, so ``quad-sitl --speedup 0`` is not
+undone by the autopilot's stored value. A PARAM_SET from a ground station is still relayed."""
+
+_MAGIC_V2 = 0xFD
+_IFLAG_SIGNED = 0x01
+_SIGNATURE_LEN = 13
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+_IMU = mavlink.MAVLink_highres_imu_message
+_ATT = mavlink.MAVLink_attitude_message
+_LPOS = mavlink.MAVLink_local_position_ned_message
+_HIL = mavlink.MAVLink_hil_actuator_controls_message
+_CRC_EXTRA = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
+_CRC_EXTRA_BYTE = {msgid: bytes((extra,)) for msgid, extra in _CRC_EXTRA.items()}
+
+def frame_v2(msgid: int, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+    """One unsigned MAVLink 2 frame of a packed payload (trailing zeros truncated, >= 1 byte kept)."""
+    payload = payload.rstrip(b"\x00") or b"\x00"
+    body = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)[1:] + payload
+    crc = _crc16(_CRC_EXTRA_BYTE[msgid], _crc16(body))
+    return b"\xfd" + body + bytes((crc & 0xFF, crc >> 8))
+
+
+@dataclass
+class SimLinkStats:
+    """Counters of the simulator link (for logs and the benchmark report)."""
+
+    datagrams: int = 0
+    """Datagrams received."""
+    states: int = 0
+    """New states handed to the flight controller."""
+    duplicates: int = 0
+    """Re-sent states already answered (answered again, not stepped again)."""
+    malformed: int = 0
+    """Datagrams or frames dropped as not valid MAVLink (prefix, length, CRC, missing state parts)."""
+    other: int = 0
+    """Valid frames of other messages (HEARTBEAT, PARAM_VALUE, ...)."""
+    answers: int = 0
+    """HIL_ACTUATOR_CONTROLS sent."""
+    send_errors: int = 0
+    """Datagrams the socket refused (SITL not running)."""
+    reconnects: int = 0
+    """Times the SITL (re)appeared after a silence (including the first time)."""
+    param_sets: int = 0
+    """SIM_* PARAM_SETs relayed (each try counted)."""
+
+
+class SimLink:
+    """Client of the SITL: decodes its states into estimates and answers them with rotor commands."""
+
+    def __init__(
+        self,
+        sysid: int,
+        port: int,
+        *,
+        host: str = "127.0.0.1",
+        w_max: float = 1000.0,
+        g: float = 9.81,
+        sim_params: Callable[[], list[tuple[str, float]]] = list,
+        on_origin: Callable[[GeoOrigin], None] | None = None,
+        on_param_value: Callable[[str, float], None] | None = None,
+        on_health: Callable[[bool], None] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """Open the socket toward the SITL at (host, port) as vehicle ``sysid`` (compid 1).
+
+        ``w_max`` (rad/s) normalises the rotor commands; ``g`` (m/s^2) turns the accelerometer's
+        specific force into acceleration. ``sim_params()`` lists the SIM_* (name, value) pairs to
+        send on (re)connection. ``on_origin`` receives GPS_GLOBAL_ORIGIN, ``on_param_value`` every
+        PARAM_VALUE the SITL sends (its applied value), ``on_health`` each change of health.
+        """
+        if not 1 <= sysid <= 255:
+            raise ValueError(f"system id must be 1..255, got {sysid}")
+        if not 1 <= port <= 65535:
+            raise ValueError(f"simulator port must be 1..65535, got {port}")
+        if not (math.isfinite(w_max) and w_max > 0):
+            raise ValueError(f"w_max must be a positive number of rad/s, got {w_max!r}")
+        self.sysid = sysid
+        self.address = (host, port)
+        self.w_max = float(w_max)
+        self.g = float(g)
+        self.stats = SimLinkStats()
+        self._sim_params = sim_params
+        self._on_origin = on_origin
+        self._on_param_value = on_param_value
+        self._on_health = on_health
+        self._clock = clock
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._sock.bind((host, 0))
+        self._sock.connect(self.address)
+        self._decoder = mavlink.MAVLink(None)
+        self._decoder.robust_parsing = True
+        self._encoder = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self._seq = 0
+        self._last_state_wall: float | None = None
+        self._last_hello_wall = -math.inf
+        self._healthy = False
+        self._answered_usec = -1
+        self._last_answer = b""
+        self._pending: dict[str, tuple[float, float, int]] = {}  # name -> (value, sent at, tries)
+        self.origin: GeoOrigin | None = None
+        self.last_time_usec: int | None = None
+        _model_state(0.0, 0.0, -g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g)  # compile now, not in flight
+
+    # ------------------------------------------------------------------ socket
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (for the application's selector)."""
+        return self._sock.fileno()
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._sock.close()
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self._sock.send(data)
+        except OSError:  # ECONNREFUSED from an earlier datagram, no SITL yet: it will come
+            self.stats.send_errors += 1
+
+    def _send_msg(self, msg) -> None:
+        """A pymavlink message, framed with this link's sequence counter."""
+        self._encoder.seq = self._next_seq()
+        self._send(msg.pack(self._encoder))
+
+    def _next_seq(self) -> int:
+        s = self._seq
+        self._seq = (s + 1) & 0xFF
+        return s
+
+    # ------------------------------------------------------------------ receiving
+
+    def read(self) -> tuple[int, Estimate] | None:
+        """Read one datagram (call when the socket is readable); its unanswered state, or None.
+
+        One datagram per call: in lockstep at most one state waits (the SITL sends the next only
+        after the answer), and a second recv just to learn that the socket is empty costs more
+        than the selector's next wake-up. Side messages (origin, parameter answers) are handled
+        on the way. A state already answered (the SITL re-sends after 0.5 s without an answer)
+        is answered again at once with the same commands and not returned, so the flight
+        controller never steps twice on one instant.
+        """
+        try:
+            data = self._sock.recv(65535)
+        except OSError:  # nothing there (BlockingIOError), or ECONNREFUSED: an earlier send found no SITL
+            return None
+        self.stats.datagrams += 1
+        newest = self._parse(data)
+        if newest is None:
+            return None
+        now = self._clock()
+        if self._last_state_wall is None or now - self._last_state_wall > RECONNECT_GAP_S:
+            self._connected()
+        self._last_state_wall = now
+        if not self._healthy:
+            self._set_health(True)
+        t_usec = newest[0]
+        if t_usec == self._answered_usec:
+            self.stats.duplicates += 1
+            self._send(self._last_answer)
+            return None
+        self.stats.states += 1
+        self.last_time_usec = t_usec
+        return newest
+
+    def _parse(self, data: bytes) -> tuple[int, Estimate] | None:
+        """Split one datagram into frames; returns the state it carries, if any."""
+        n = len(data)
+        pos = 0
+        imu = att = lpos = None
+        mv = memoryview(data)
+        while pos < n:
+            if data[pos] != _MAGIC_V2 or n - pos < 12:
+                self.stats.malformed += 1  # MAVLink 1, garbage or a cut frame: the rest is unusable
+                break
+            plen = data[pos + 1]
+            end = pos + 12 + plen + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
+            if end > n:
+                self.stats.malformed += 1
+                break
+            msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
+            extra = _CRC_EXTRA_BYTE.get(msgid)
+            crc_at = pos + 10 + plen
+            if extra is None or _crc16(extra, _crc16(mv[pos + 1 : crc_at])) != data[crc_at] | (data[crc_at + 1] << 8):
+                self.stats.malformed += 1
+                pos = end
+                continue
+            if msgid == 105:
+                imu = _payload(data, pos + 10, plen, _IMU.unpacker)
+            elif msgid == 30:
+                att = _payload(data, pos + 10, plen, _ATT.unpacker)
+            elif msgid == 32:
+                lpos = _payload(data, pos + 10, plen, _LPOS.unpacker)
+            else:
+                self._other(bytearray(data[pos:end]))
+            pos = end
+        if imu is None and att is None and lpos is None:
+            return None
+        if imu is None or att is None or lpos is None:
+            self.stats.malformed += 1  # a state datagram must carry all three
+            return None
+        return imu[0], self._estimate(imu, att, lpos)
+
+    def _estimate(self, imu: tuple, att: tuple, lpos: tuple) -> Estimate:
+        """The model-frame estimate (x N, y W, z up) from the MAVLink NED/FRD fields."""
+        v = _model_state(imu[1], imu[2], imu[3], imu[4], imu[5], imu[6], att[1], att[2], att[3],
+                         lpos[1], lpos[2], lpos[3], lpos[4], lpos[5], lpos[6], self.g)  # fmt: skip
+        return Estimate(imu[0] * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])
+
+    def _other(self, frame: bytearray) -> None:
+        try:
+            msg = self._decoder.decode(frame)
+        except Exception:  # noqa: BLE001 - pymavlink raises MAVError and struct errors on bad fields
+            self.stats.malformed += 1
+            return
+        self.stats.other += 1
+        kind = msg.get_type()
+        if kind == "GPS_GLOBAL_ORIGIN":
+            try:
+                origin = GeoOrigin(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+            except ValueError as exc:
+                log.warning("GPS_GLOBAL_ORIGIN from the simulator ignored: %s", exc)
+                return
+            if origin != self.origin:
+                self.origin = origin
+                if self._on_origin is not None:
+                    self._on_origin(origin)
+        elif kind == "PARAM_VALUE":
+            name = _param_name(msg.param_id)
+            self._pending.pop(name, None)
+            if self._on_param_value is not None:
+                self._on_param_value(name, float(msg.param_value))
+
+    # ------------------------------------------------------------------ sending
+
+    def answer(self, time_usec: int, w: np.ndarray, armed: bool) -> None:
+        """HIL_ACTUATOR_CONTROLS for the state stamped ``time_usec``: controls = w / w_max in [0, 1]."""
+        inv = 1.0 / self.w_max
+        c = [0.0] * 16
+        for i in range(4):
+            v = float(w[i]) * inv
+            c[i] = 0.0 if v != v else (0.0 if v < 0.0 else (1.0 if v > 1.0 else v))  # NaN -> rotor off
+        payload = _HIL.unpacker.pack(
+            time_usec, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP, *c, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        )
+        frame = frame_v2(_HIL.id, payload, self._next_seq(), self.sysid, 1)
+        self._answered_usec = time_usec
+        self._last_answer = frame
+        self.stats.answers += 1
+        self._send(frame)
+
+    def relay_param(self, name: str, value: float) -> None:
+        """Send one SIM_* parameter to the SITL (PARAM_SET, REAL32); re-sent until it answers."""
+        self._pending[name] = (float(value), self._clock(), 1)
+        self._send_param_set(name, float(value))
+
+    def _send_param_set(self, name: str, value: float) -> None:
+        msg = self._encoder.param_set_encode(self.sysid, SITL_COMPONENT_ID, name.encode("ascii"), value,
+                                             mavlink.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+        self.stats.param_sets += 1
+        self._send_msg(msg)
+
+    def _connected(self) -> None:
+        self.stats.reconnects += 1
+        for name, value in self._sim_params():
+            if name in ADOPTED_FROM_SITL:
+                self._send_msg(self._encoder.param_request_read_encode(self.sysid, SITL_COMPONENT_ID,
+                                                                       name.encode("ascii"), -1))  # fmt: skip
+            else:
+                self.relay_param(name, value)
+
+    # ------------------------------------------------------------------ wall clock
+
+    @property
+    def healthy(self) -> bool:
+        """True while states arrive (the last one less than HEALTH_TIMEOUT_S ago, wall clock)."""
+        return self._healthy
+
+    def seconds_since_state(self) -> float:
+        """Wall-clock seconds since the last state (inf before the first)."""
+        if self._last_state_wall is None:
+            return math.inf
+        return self._clock() - self._last_state_wall
+
+    def tick(self) -> None:
+        """Wall-clock duties: health, the hello HEARTBEAT while silent, parameter re-sends."""
+        now = self._clock()
+        silent = self._last_state_wall is None or now - self._last_state_wall > HELLO_INTERVAL_S
+        if self._healthy and (self._last_state_wall is None or now - self._last_state_wall > HEALTH_TIMEOUT_S):
+            self._set_health(False)
+        if silent and now - self._last_hello_wall >= HELLO_INTERVAL_S:
+            self._last_hello_wall = now
+            hb = self._encoder.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                                mavlink.MAV_STATE_STANDBY)  # fmt: skip
+            self._send_msg(hb)
+        if self._pending and not silent:
+            for name, (value, sent, tries) in list(self._pending.items()):
+                if now - sent < PARAM_RETRY_S:
+                    continue
+                if tries >= PARAM_MAX_TRIES:
+                    del self._pending[name]
+                    log.warning("the simulator did not confirm %s = %g after %d tries", name, value, tries)
+                    continue
+                self._pending[name] = (value, now, tries + 1)
+                self._send_param_set(name, value)
+
+    def _set_health(self, healthy: bool) -> None:
+        self._healthy = healthy
+        if self._on_health is not None:
+            self._on_health(healthy)
+
+
+@njit(cache=True, error_model="numpy")
+def _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, g):  # noqa: PLR0913
+    """The estimate's vectors from the link's NED/FRD fields, as one array (15 floats).
+
+    [xi, xi_dot, xi_ddot, eta, nu]: position and velocity (NED -> model, sitl.frames.model_from_ned),
+    acceleration from the specific force f (FRD -> body, body_from_frd): xi_ddot = R f + (0, 0, -g),
+    R = Rz(psi) Ry(theta) Rx(phi) (Eq. 3), Euler angles (model_from_euler_ned: phi = roll,
+    theta = -pitch, psi = -yaw wrapped to (-pi, pi]) and body rates (body_from_frd).
+    One compiled call instead of five numpy ones: ~1 us against ~9 us (the per-period budget is
+    ~100 us for both processes). tests/test_autopilot_process.py checks it against sitl.frames.
+    """
+    out = np.empty(15)
+    phi = roll
+    theta = -pitch
+    psi = np.fmod(-yaw + math.pi, 2.0 * math.pi)  # wrap_pi, as sitl.frames
+    if psi <= 0.0:
+        psi += 2.0 * math.pi
+    psi -= math.pi
+    R = rotation_matrix(phi, theta, psi)  # Eq. 3
+    fx, fy, fz = ax, -ay, -az
+    out[0], out[1], out[2] = x, -y, -z
+    out[3], out[4], out[5] = vx, -vy, -vz
+    out[6] = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
+    out[7] = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
+    out[8] = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz - g
+    out[9], out[10], out[11] = phi, theta, psi
+    out[12], out[13], out[14] = gx, -gy, -gz
+    return out
+
+
+def _payload(data: bytes, start: int, plen: int, unpacker: struct.Struct) -> tuple:
+    """Unpack a MAVLink 2 payload, restoring the trailing zeros the sender truncated."""
+    size = unpacker.size
+    if plen >= size:
+        return unpacker.unpack_from(data, start)
+    return unpacker.unpack(data[start : start + plen] + bytes(size - plen))
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, str):
+        return raw.split("\x00", 1)[0]
+    return bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")

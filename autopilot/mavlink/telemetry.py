@@ -1,0 +1,651 @@
+"""Telemetry: the vehicle's message streams, scheduled on simulated time, and one-shot requests.
+
+Streams and their default rates (research/ground-station-interop.md §9.1, about PX4's normal
+link): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, ATTITUDE 20 Hz, LOCAL_POSITION_NED 10 Hz,
+GLOBAL_POSITION_INT 10 Hz, GPS_RAW_INT 5 Hz, HOME_POSITION 0.5 Hz, EXTENDED_SYS_STATE 2 Hz,
+VFR_HUD 4 Hz, MISSION_CURRENT 1 Hz, BATTERY_STATUS 1 Hz, POSITION_TARGET_LOCAL_NED 10 Hz (only
+in offboard). SYSTEM_TIME can be switched on with MAV_CMD_SET_MESSAGE_INTERVAL.
+
+A stream with interval T fires at the first control step at or after each multiple of T of
+simulated time, so the telemetry of a flight is the same message for message at any speed-up
+(at 250 Hz control ATTITUDE alternates 12 and 13 steps apart: exactly 20 Hz on average).
+Events fire at the step they happen: MISSION_ITEM_REACHED and STATUSTEXT from the flight
+controller's events, HEARTBEAT at once on a mode or arming change, EXTENDED_SYS_STATE on a
+landed-state change, MISSION_CURRENT when the item, the mission or the mode changes,
+HOME_POSITION when home changes.
+
+Ground stations must not lose the vehicle when the simulator stalls or is gone: ``wall_tick``
+sends HEARTBEAT and SYS_STATUS on the wall clock, once a second, while no state is arriving
+(and at least every 2 s when the simulation runs slower than real time).
+
+Health (SYS_STATUS, MAVSDK's ``telemetry.health()``, research §2.7): the sensors, the
+controllers and the motor outputs are present and enabled always; they are reported healthy
+while states arrive from the simulator; GPS is healthy once the home position (the simulator's
+GPS_GLOBAL_ORIGIN) is known too; PREARM_CHECK ("ready to arm") needs both. So MAVSDK's health
+checks pass when the vehicle can fly, not before.
+
+Battery (a model for displays, not physics): a 4-cell LiPo. Remaining charge falls linearly with
+armed flight time, 100 % -> 0 % over ``BatteryModel.drain_time`` (600 s of simulated time), but
+never below ``min_remaining`` (50 %), like PX4 SITL's simulated battery, so long test flights never
+trigger a low-battery failsafe in a ground station; it is full again when disarmed. Cell voltage is
+linear in charge between 3.5 V (0 %) and 4.2 V (100 %). Current is 0.5 A of avionics plus 10 A at
+hover thrust, proportional to the total thrust (sum of w^2).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.flight import FlightMode
+from autopilot.mavlink.commands import statustext
+from autopilot.mavlink.mission_protocol import MissionCurrentMessage
+from autopilot.mavlink.modes import Profile, encode
+from sitl.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
+
+M = mavlink
+UINT16_MAX = 0xFFFF
+INT16_MAX = 0x7FFF
+
+HEARTBEAT_FALLBACK_S = 1.0
+"""Wall-clock HEARTBEAT period while the simulator is stalled or absent."""
+STALL_S = 0.25
+"""No state for this long (wall clock) counts as a stalled simulation for the fallback."""
+SLOW_SIM_FALLBACK_S = 2.0
+"""Even while states arrive, never more than this between two HEARTBEATs (slow-motion runs)."""
+
+PX4_FLIGHT_SW_VERSION = 0x010F0000
+"""AUTOPILOT_VERSION.flight_sw_version under the PX4 profile: v1.15.0, FIRMWARE_VERSION_TYPE_DEV
+(QGC warns about PX4 versions below 1.4.1; DEV type skips its "not latest stable" check)."""
+OWN_FLIGHT_SW_VERSION = 0x00010000
+"""flight_sw_version under the GENERIC profile: this project's 0.1.0, DEV."""
+_UID_PREFIX = int.from_bytes(b"QSIM", "big") << 32
+
+SENSORS_PRESENT = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
+)  # fmt: skip
+"""SYS_STATUS present = enabled bits (304151599, research §9.1)."""
+_GPS = M.MAV_SYS_STATUS_SENSOR_GPS
+_PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
+_ALWAYS_HEALTHY = M.MAV_SYS_STATUS_SENSOR_BATTERY
+_NEEDS_SIM = SENSORS_PRESENT & ~(_GPS | _PREARM | _ALWAYS_HEALTHY)
+
+# MISSION_CURRENT.mission_mode (common.xml; no enum in pymavlink 2.4.50): 1 in mission mode, 2 suspended.
+_MISSION_MODE_MISSION, _MISSION_MODE_SUSPENDED = 1, 2
+_POS_TARGET_MASK = 0b1101_1111_1000  # ignore velocity, acceleration, yaw and yaw rate: a position target
+
+_ID = {
+    "HEARTBEAT": M.MAVLINK_MSG_ID_HEARTBEAT,
+    "SYS_STATUS": M.MAVLINK_MSG_ID_SYS_STATUS,
+    "SYSTEM_TIME": M.MAVLINK_MSG_ID_SYSTEM_TIME,
+    "GPS_RAW_INT": M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "ATTITUDE": M.MAVLINK_MSG_ID_ATTITUDE,
+    "LOCAL_POSITION_NED": M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "MISSION_CURRENT": M.MAVLINK_MSG_ID_MISSION_CURRENT,
+    "VFR_HUD": M.MAVLINK_MSG_ID_VFR_HUD,
+    "POSITION_TARGET_LOCAL_NED": M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    "BATTERY_STATUS": M.MAVLINK_MSG_ID_BATTERY_STATUS,
+    "HOME_POSITION": M.MAVLINK_MSG_ID_HOME_POSITION,
+    "EXTENDED_SYS_STATE": M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+}
+
+DEFAULT_INTERVALS_US: dict[int, int] = {
+    _ID["HEARTBEAT"]: 1_000_000,
+    _ID["SYS_STATUS"]: 1_000_000,
+    _ID["ATTITUDE"]: 50_000,
+    _ID["LOCAL_POSITION_NED"]: 100_000,
+    _ID["GLOBAL_POSITION_INT"]: 100_000,
+    _ID["GPS_RAW_INT"]: 200_000,
+    _ID["HOME_POSITION"]: 2_000_000,
+    _ID["EXTENDED_SYS_STATE"]: 500_000,
+    _ID["VFR_HUD"]: 250_000,
+    _ID["MISSION_CURRENT"]: 1_000_000,
+    _ID["BATTERY_STATUS"]: 1_000_000,
+    _ID["POSITION_TARGET_LOCAL_NED"]: 100_000,
+    _ID["SYSTEM_TIME"]: -1,
+}
+"""Default stream interval of every message that can stream, us of simulated time (-1 = off)."""
+
+class ProtocolVersionMessage(M.MAVLink_message):
+    """PROTOCOL_VERSION (300), which pymavlink 2.4.50's dialects lack (common.xml: CRC extra 217)."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8s8s")
+
+    def __init__(self, version: int, min_version: int, max_version: int,
+                 spec_version_hash: bytes = bytes(8), library_version_hash: bytes = bytes(8)) -> None:
+        super().__init__(ProtocolVersionMessage.id, ProtocolVersionMessage.msgname)
+        self._fieldnames = ProtocolVersionMessage.fieldnames
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = spec_version_hash, library_version_hash
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.version, self.min_version, self.max_version, self.spec_version_hash,
+                                     self.library_version_hash)  # fmt: skip
+        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+@dataclass(frozen=True)
+class BatteryModel:
+    """The display battery (see the module docstring)."""
+
+    cells: int = 4
+    """Cells in series."""
+    cell_full: float = 4.2
+    """Cell voltage at 100 %, V."""
+    cell_empty: float = 3.5
+    """Cell voltage at 0 %, V."""
+    drain_time: float = 600.0
+    """Armed flight time that would take the charge from 100 % to 0 %, s (simulated)."""
+    min_remaining: float = 0.5
+    """The charge never falls below this fraction."""
+    capacity_mah: float = 5000.0
+    """Capacity, mAh (for consumed charge only)."""
+    idle_current: float = 0.5
+    """Current of the electronics, A."""
+    hover_current: float = 10.0
+    """Current added at hover thrust, A (scales with total thrust)."""
+
+    def remaining(self, armed_time: float) -> float:
+        """Charge fraction after ``armed_time`` s of armed flight."""
+        return max(self.min_remaining, 1.0 - armed_time / self.drain_time)
+
+    def cell_voltage(self, remaining: float) -> float:
+        """Cell voltage, V, at a charge fraction."""
+        return self.cell_empty + (self.cell_full - self.cell_empty) * remaining
+
+
+@dataclass
+class _Stream:
+    msg_id: int
+    interval_us: int  # -1 = off
+    next_due: int  # simulated us
+    build: Callable[[], Any]
+
+
+class Telemetry:
+    """Builds and schedules the vehicle's telemetry; answers message requests."""
+
+    def __init__(
+        self,
+        flight: Any,
+        broadcast: Callable[[Any], None],
+        send: Callable[[Any, Any], None],
+        sysid: int,
+        compid: int = 1,
+        profile: Profile = Profile.PX4,
+        *,
+        sim_healthy: Callable[[], bool] = lambda: True,
+        mission: Callable[[], Any] = lambda: None,
+        battery: BatteryModel | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """``flight`` is the FlightController (its state is read, never changed); ``broadcast(msg)``
+        goes to every ground-station link, ``send(msg, link)`` to one. ``sim_healthy()`` tells if
+        states are arriving, ``mission()`` returns the stored Mission (or None). ``clock`` is wall time.
+        """
+        self.flight = flight
+        self._broadcast = broadcast
+        self._send = send
+        self.sysid = sysid
+        self.compid = compid
+        self.profile = profile
+        self._sim_healthy = sim_healthy
+        self._mission = mission
+        self.battery = battery or BatteryModel()
+        self._clock = clock
+        builders: dict[int, Callable[[], Any]] = {
+            _ID["HEARTBEAT"]: self.heartbeat,
+            _ID["SYS_STATUS"]: self.sys_status,
+            _ID["SYSTEM_TIME"]: self.system_time,
+            _ID["GPS_RAW_INT"]: self.gps_raw_int,
+            _ID["ATTITUDE"]: self.attitude,
+            _ID["LOCAL_POSITION_NED"]: self.local_position_ned,
+            _ID["GLOBAL_POSITION_INT"]: self.global_position_int,
+            _ID["MISSION_CURRENT"]: self.mission_current,
+            _ID["VFR_HUD"]: self.vfr_hud,
+            _ID["POSITION_TARGET_LOCAL_NED"]: self.position_target_local_ned,
+            _ID["BATTERY_STATUS"]: self.battery_status,
+            _ID["HOME_POSITION"]: self.home_position,
+            _ID["EXTENDED_SYS_STATE"]: self.extended_sys_state,
+        }
+        self._streams = {mid: _Stream(mid, DEFAULT_INTERVALS_US[mid], 0, b) for mid, b in builders.items()}
+        self._active = [s for s in self._streams.values() if s.interval_us > 0]
+        self._next_due = 0
+        self.t_us = -1
+        """Simulated time of the last tick, us (-1 before the first)."""
+        self._w: np.ndarray | None = None
+        self._armed_time = 0.0
+        self._consumed_mah = 0.0
+        self._uncharged = 0.0
+        self._battery_t: float | None = None
+        self._home_sent = None
+        self._geo_cache: tuple[int, tuple[float, float, float]] | None = None
+        self._geo: LocalGeodetic | None = None
+        self._last_hb_wall = -math.inf
+        self._last_tick_wall = -math.inf
+        self._text_id = 0
+        self.load_permille = 0
+        """SYS_STATUS.load: the main loop's busy fraction, set by the application."""
+        self.sent = 0
+        """Messages handed to ``broadcast``."""
+
+    # ------------------------------------------------------------------ scheduling
+
+    def tick(self, t_us: int, w: np.ndarray | None = None) -> None:
+        """Called after every control step: events, on-change messages and the streams due at ``t_us``.
+
+        ``w``: the rotor commands just sent (rad/s), for the battery current and VFR_HUD throttle.
+        """
+        if t_us < self.t_us:  # the simulator restarted: its clock starts again
+            self._restart()
+        self._update_battery(t_us * 1e-6)
+        self.t_us = t_us
+        self._w = w
+        self._last_tick_wall = self._clock()
+        flight = self.flight
+        events = flight.drain_events()
+        if events:
+            self._on_events(events)
+        if flight.home is not self._home_sent:
+            self._home_sent = flight.home
+            self._emit(self.home_position())
+        if t_us < self._next_due:
+            return
+        nxt = None
+        for s in self._active:
+            if t_us >= s.next_due:
+                self._emit(s.build())
+                s.next_due = (t_us // s.interval_us + 1) * s.interval_us
+            if nxt is None or s.next_due < nxt:
+                nxt = s.next_due
+        self._next_due = nxt if nxt is not None else 1 << 62
+
+    def wall_tick(self) -> None:
+        """Wall-clock fallback: HEARTBEAT + SYS_STATUS while the simulation stalls or crawls (and the
+        flight controller's events, e.g. a refusal's text, which would otherwise wait for the next step)."""
+        now = self._clock()
+        since_hb = now - self._last_hb_wall
+        stalled = now - self._last_tick_wall > STALL_S
+        if stalled:
+            events = self.flight.drain_events()
+            if events:
+                self._on_events(events)
+        if (stalled and since_hb >= HEARTBEAT_FALLBACK_S) or since_hb >= SLOW_SIM_FALLBACK_S:
+            self._emit(self.heartbeat())
+            self._emit(self.sys_status())
+
+    def _restart(self) -> None:
+        for s in self._streams.values():
+            s.next_due = 0
+        self._next_due = 0
+        self._battery_t = None
+        self._geo_cache = None
+
+    def _reschedule(self) -> None:
+        self._active = [s for s in self._streams.values() if s.interval_us > 0]
+        self._next_due = min((s.next_due for s in self._active), default=1 << 62)
+
+    def _emit(self, msg: Any) -> None:
+        if msg is None:
+            return
+        if msg.id == 0:
+            self._last_hb_wall = self._clock()
+        self.sent += 1
+        self._broadcast(msg)
+
+    def _on_events(self, events: list) -> None:
+        flight = self.flight
+        for ev in events:
+            kind = ev.kind
+            if kind == "item_reached":
+                self._emit(M.MAVLink_mission_item_reached_message(max(ev.seq, 0)))
+            elif kind == "statustext":
+                self.statustext(ev.text, ev.severity)
+            elif kind in ("mode", "armed"):
+                self._emit(self.heartbeat())
+                if kind == "mode":
+                    self._emit(self.mission_current())
+                if kind == "armed" and not flight.armed:
+                    self._armed_time = self._uncharged = self._consumed_mah = 0.0  # full again, as PX4 SITL
+            elif kind == "landed":
+                self._emit(self.extended_sys_state())
+            elif kind == "mission_current":
+                self._emit(self.mission_current())
+
+    def mission_changed(self) -> None:
+        """The stored mission changed (upload, clear): announce the new total and mission_id."""
+        self._emit(self.mission_current())
+
+    def sim_health_changed(self, healthy: bool) -> None:
+        """The simulator link came or went: say so and show it in SYS_STATUS at once."""
+        if healthy:
+            self.statustext("Simulator link up: sensor data flowing", M.MAV_SEVERITY_INFO)
+        else:
+            self.statustext("Simulator link lost: no sensor data", M.MAV_SEVERITY_CRITICAL)
+        self._emit(self.heartbeat())
+        self._emit(self.sys_status())
+
+    def statustext(self, text: str, severity: int = M.MAV_SEVERITY_INFO) -> None:
+        """Broadcast ``text`` as STATUSTEXT (chunked if longer than 50 characters)."""
+        self._text_id = self._text_id % 0xFFFF + 1
+        for m in statustext(severity, text, self._text_id):
+            self._emit(m)
+
+    # ------------------------------------------------------------------ rates and requests
+
+    def interval(self, msg_id: int) -> int:
+        """Current interval of ``msg_id``, us: -1 off, 0 not available (MESSAGE_INTERVAL semantics)."""
+        s = self._streams.get(msg_id)
+        return 0 if s is None else s.interval_us
+
+    def set_interval(self, msg_id: int, interval_us: int) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 stops the stream, 0 restores its default, > 0 sets it (us).
+
+        Returns MAV_RESULT: ACCEPTED, or DENIED for a message this vehicle cannot stream or a
+        negative interval other than -1 (the command is supported, the parameter is not).
+        """
+        s = self._streams.get(int(msg_id))
+        if s is None or interval_us < -1:
+            return M.MAV_RESULT_DENIED
+        s.interval_us = DEFAULT_INTERVALS_US[s.msg_id] if interval_us == 0 else int(interval_us)
+        if s.interval_us > 0:
+            s.next_due = 0 if self.t_us < 0 else (self.t_us // s.interval_us + 1) * s.interval_us
+        self._reschedule()
+        return M.MAV_RESULT_ACCEPTED
+
+    def request(self, msg_id: int, link: Any, param2: float = 0.0) -> int:
+        """MAV_CMD_REQUEST_MESSAGE: send ``msg_id`` once on ``link``; returns MAV_RESULT.
+
+        AUTOPILOT_VERSION, PROTOCOL_VERSION, MESSAGE_INTERVAL (param2 = message id) and every
+        streamable message are served; HOME_POSITION before home is known, and a stream without
+        data yet (no state from the simulator), get TEMPORARILY_REJECTED; AVAILABLE_MODES, the
+        component information messages and anything else, UNSUPPORTED.
+        """
+        msg_id = int(msg_id)
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            msg = self.autopilot_version()
+        elif msg_id == ProtocolVersionMessage.id:
+            msg = ProtocolVersionMessage(200, 100, 200)
+        elif msg_id == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            if not (math.isfinite(param2) and 0 <= param2 <= 0xFFFF and param2 == int(param2)):
+                return M.MAV_RESULT_DENIED
+            msg = M.MAVLink_message_interval_message(int(param2), self.interval(int(param2)))
+        elif msg_id in self._streams:
+            msg = self._streams[msg_id].build()
+            if msg is None:
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+        else:  # AVAILABLE_MODES (435), COMPONENT_INFORMATION (395), COMPONENT_METADATA (397), ...
+            return M.MAV_RESULT_UNSUPPORTED
+        self._send(msg, link)
+        return M.MAV_RESULT_ACCEPTED
+
+    # ------------------------------------------------------------------ messages
+
+    def heartbeat(self) -> Any:
+        f = self.flight
+        base, custom = encode(f.mode, self.profile, f.armed)
+        if not self._sim_healthy():
+            status = M.MAV_STATE_CRITICAL
+        elif f.armed:
+            status = M.MAV_STATE_ACTIVE
+        else:
+            status = M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, self.profile.autopilot, base, custom, status, 3)
+
+    def ready(self) -> bool:
+        """Ready to arm as far as the link can tell: sensor data flowing and home known."""
+        return self._sim_healthy() and self.flight.home is not None
+
+    def health_bits(self) -> int:
+        """SYS_STATUS onboard_control_sensors_health."""
+        health = _ALWAYS_HEALTHY
+        if self._sim_healthy():
+            health |= _NEEDS_SIM
+            if self.flight.home is not None:
+                health |= _GPS | _PREARM
+        return health
+
+    def sys_status(self) -> Any:
+        volts, amps, remaining = self._battery_now()
+        return M.MAVLink_sys_status_message(
+            SENSORS_PRESENT, SENSORS_PRESENT, self.health_bits(), min(int(self.load_permille), 1000),
+            int(round(volts * 1000)), int(round(amps * 100)), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+
+    def system_time(self) -> Any:
+        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms())
+
+    def _boot_ms(self) -> int:
+        return (max(self.t_us, 0) // 1000) & 0xFFFFFFFF
+
+    def attitude(self) -> Any:
+        est = self.flight.estimate
+        if est is None:
+            return None
+        roll, pitch, yaw = euler_ned_from_model(est.eta)
+        p, q, r = frd_from_body(est.nu)
+        return M.MAVLink_attitude_message(self._boot_ms(), roll, pitch, yaw, p, q, r)
+
+    def local_position_ned(self) -> Any:
+        est = self.flight.estimate
+        if est is None:
+            return None
+        x, y, z = ned_from_model(est.xi)
+        vx, vy, vz = ned_from_model(est.xi_dot)
+        return M.MAVLink_local_position_ned_message(self._boot_ms(), x, y, z, vx, vy, vz)
+
+    def _geodetic(self) -> tuple[float, float, float] | None:
+        """(lat, lon, alt AMSL) of the current estimate, computed once per control step."""
+        est, home = self.flight.estimate, self.flight.home
+        if est is None or home is None:
+            return None
+        cache = self._geo_cache
+        if cache is not None and cache[0] == self.t_us:
+            return cache[1]
+        if self._geo is None or self._geo.origin != home:
+            self._geo = LocalGeodetic(home)
+        geo = self._geo.to_geodetic(ned_from_model(est.xi))
+        self._geo_cache = (self.t_us, geo)
+        return geo
+
+    def global_position_int(self) -> Any:
+        geo = self._geodetic()
+        if geo is None:
+            return None
+        est = self.flight.estimate
+        vn, ve, vd = ned_from_model(est.xi_dot)
+        return M.MAVLink_global_position_int_message(
+            self._boot_ms(), _deg_e7(geo[0]), _deg_e7(geo[1]), int(round(geo[2] * 1000)),
+            int(round(est.xi[2] * 1000)), _cms(vn), _cms(ve), _cms(vd), _cdeg(heading_deg(est.eta[2])),
+        )  # fmt: skip
+
+    def gps_raw_int(self) -> Any:
+        est = self.flight.estimate
+        if est is None:
+            return None
+        geo = self._geodetic()
+        if geo is None:
+            return M.MAVLink_gps_raw_int_message(max(self.t_us, 0), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0,
+                                                 UINT16_MAX, UINT16_MAX, 0, UINT16_MAX, 0)  # fmt: skip
+        vn, ve, _ = ned_from_model(est.xi_dot)
+        speed = math.hypot(vn, ve)
+        cog = _cdeg(math.degrees(math.atan2(ve, vn)) % 360.0) if speed >= 0.1 else UINT16_MAX
+        fix = M.GPS_FIX_TYPE_3D_FIX if self._sim_healthy() else M.GPS_FIX_TYPE_NO_FIX
+        return M.MAVLink_gps_raw_int_message(
+            self.t_us, fix, _deg_e7(geo[0]), _deg_e7(geo[1]), int(round(geo[2] * 1000)), 100, 100,
+            min(int(round(speed * 100)), UINT16_MAX - 1), cog, 12, 0, 300, 500, 100, 0, 0,
+        )  # fmt: skip
+
+    def vfr_hud(self) -> Any:
+        est = self.flight.estimate
+        if est is None:
+            return None
+        vn, ve, vd = ned_from_model(est.xi_dot)
+        speed = math.hypot(vn, ve)
+        home = self.flight.home
+        alt = float(est.xi[2]) + (home.alt if home is not None else 0.0)
+        throttle = 0
+        w = self._w
+        if w is not None:
+            throttle = int(round(min(max(float(np.mean(w)) / self.flight.settings.vehicle.w_max, 0.0), 1.0) * 100))
+        heading = int(round(heading_deg(est.eta[2]))) % 360
+        return M.MAVLink_vfr_hud_message(speed, speed, heading, throttle, alt, -vd)
+
+    def extended_sys_state(self) -> Any:
+        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(self.flight.landed_state))
+
+    def home_position(self) -> Any:
+        home = self.flight.home
+        if home is None:
+            return None
+        return M.MAVLink_home_position_message(
+            _deg_e7(home.lat), _deg_e7(home.lon), int(round(home.alt * 1000)), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, max(self.t_us, 0),
+        )  # fmt: skip
+
+    def mission_current(self) -> Any:
+        f = self.flight
+        mission = self._mission()
+        if mission is None or len(mission.items) == 0:
+            total, mission_id = UINT16_MAX, 0 if mission is None else mission.opaque_id
+        else:
+            total, mission_id = len(mission.items), mission.opaque_id
+        mode = _MISSION_MODE_MISSION if f.mode is FlightMode.MISSION else _MISSION_MODE_SUSPENDED
+        return MissionCurrentMessage(max(int(f.mission_seq), 0), total, int(f.mission_state), mode, mission_id)
+
+    def position_target_local_ned(self) -> Any:
+        f = self.flight
+        sp = f.setpoint_ned
+        if f.mode is not FlightMode.OFFBOARD or sp is None:
+            return None
+        return M.MAVLink_position_target_local_ned_message(
+            self._boot_ms(), M.MAV_FRAME_LOCAL_NED, _POS_TARGET_MASK, float(sp[0]), float(sp[1]), float(sp[2]),
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )  # fmt: skip
+
+    def battery_status(self) -> Any:
+        volts, amps, remaining = self._battery_now()
+        b = self.battery
+        cell_mv = int(round(volts / b.cells * 1000))
+        voltages = [cell_mv] * b.cells + [UINT16_MAX] * (10 - b.cells)
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages, int(round(amps * 100)),
+            int(round(self._consumed_mah)), -1, int(round(remaining * 100)), 0, M.MAV_BATTERY_CHARGE_STATE_OK,
+        )  # fmt: skip
+
+    def autopilot_version(self) -> Any:
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )  # fmt: skip
+        if self.profile is Profile.PX4:
+            caps |= M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            version = PX4_FLIGHT_SW_VERSION
+        else:
+            caps |= M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            version = OWN_FLIGHT_SW_VERSION
+        return M.MAVLink_autopilot_version_message(
+            caps, version, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, _UID_PREFIX | self.sysid,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ battery
+
+    def _update_battery(self, t: float) -> None:
+        last = self._battery_t
+        self._battery_t = t
+        if last is not None and t > last and self.flight.armed:
+            self._armed_time += t - last
+            self._uncharged += t - last  # consumed charge is integrated when it is reported
+
+    def _integrate_charge(self) -> None:
+        self._consumed_mah += self._current() * self._uncharged / 3.6  # A s -> mAh
+        self._uncharged = 0.0
+
+    def _current(self) -> float:
+        b = self.battery
+        w = self._w
+        if w is None or not self.flight.armed:
+            return b.idle_current
+        hover = self.flight.settings.vehicle.hover_speed
+        return b.idle_current + b.hover_current * float(np.dot(w, w)) / (4.0 * hover * hover)
+
+    def _battery_now(self) -> tuple[float, float, float]:
+        self._integrate_charge()
+        b = self.battery
+        remaining = b.remaining(self._armed_time)
+        return b.cells * b.cell_voltage(remaining), self._current(), remaining
+
+
+_WGS84_A = 6378137.0
+_WGS84_F = 1.0 / 298.257223563
+_WGS84_E2 = _WGS84_F * (2.0 - _WGS84_F)
+
+
+class LocalGeodetic:
+    """NED (m) around an origin -> (lat deg, lon deg, alt m) on WGS-84, as GeoOrigin.to_geodetic.
+
+    The same exact transformation (NED -> ECEF -> geodetic, Bowring's iteration to 1e-13 rad)
+    in plain floating point: ~3 us against ~170 us for pymap3d's general-purpose routine, which
+    would cost ~10 us per control period at the 15 fixes per second GLOBAL_POSITION_INT and
+    GPS_RAW_INT need. Agreement with pymap3d is checked in tests/test_autopilot_process.py.
+    """
+
+    def __init__(self, origin: Any) -> None:
+        self.origin = origin
+        lat0, lon0 = math.radians(origin.lat), math.radians(origin.lon)
+        self._sl, self._cl = math.sin(lat0), math.cos(lat0)
+        self._so, self._co = math.sin(lon0), math.cos(lon0)
+        n0 = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * self._sl * self._sl)
+        self._x0 = (n0 + origin.alt) * self._cl * self._co
+        self._y0 = (n0 + origin.alt) * self._cl * self._so
+        self._z0 = (n0 * (1.0 - _WGS84_E2) + origin.alt) * self._sl
+
+    def to_geodetic(self, ned: Any) -> tuple[float, float, float]:
+        n, e, d = float(ned[0]), float(ned[1]), float(ned[2])
+        sl, cl, so, co = self._sl, self._cl, self._so, self._co
+        x = self._x0 - sl * co * n - so * e - cl * co * d
+        y = self._y0 - sl * so * n + co * e - cl * so * d
+        z = self._z0 + cl * n - sl * d
+        p = math.hypot(x, y)
+        lat = math.atan2(z, p * (1.0 - _WGS84_E2))
+        for _ in range(10):
+            s_lat = math.sin(lat)
+            nn = _WGS84_A / math.sqrt(1.0 - _WGS84_E2 * s_lat * s_lat)
+            new = math.atan2(z + _WGS84_E2 * nn * s_lat, p)
+            if abs(new - lat) < 1e-13:
+                lat = new
+                break
+            lat = new
+        s_lat, c_lat = math.sin(lat), math.cos(lat)
+        alt = p * c_lat + z * s_lat - _WGS84_A * math.sqrt(1.0 - _WGS84_E2 * s_lat * s_lat)
+        return math.degrees(lat), math.degrees(math.atan2(y, x)), alt
+
+
+def _deg_e7(deg: float) -> int:
+    return int(round(deg * 1e7))
+
+
+def _cms(v: float) -> int:
+    return max(-32767, min(32767, int(round(v * 100))))
+
+
+def _cdeg(deg: float) -> int:
+    c = int(round(deg * 100))
+    return 0 if c >= 36000 else c

@@ -1,0 +1,540 @@
+"""``quad-sim campaign``: Monte Carlo runs of one mission over seeds and parameter ranges, with a report.
+
+A campaign is a scenario file (``sitl.scenario``: the timed disturbances every run gets) with a
+``[campaign]`` table::
+
+    [campaign]
+    mission = "missions/square.txt"   # relative to this file's folder, else to the working folder
+    runs = 20                         # default 10; --runs overrides
+    seed = 1                          # base seed of the runs' seeds and samples (default 0)
+    speedup = 0                       # simulator speed-up (default 0 = as fast as it goes)
+    timeout_s = 300                   # per run, simulated s (default 2 x max_duration_s, else 600)
+
+    [campaign.ranges]                 # vehicle parameters drawn per run, uniform in [lo, hi]
+    SIM_WIND_SPD = [0.0, 5.0]
+    SIM_WIND_DIR = [0.0, 360.0]
+    MPC_XY_CRUISE = 2.0               # a single number is the same in every run
+
+    [campaign.criteria]               # a run passes when it completes and meets all of these
+    max_tracking_error_m = 3.0
+    rms_tracking_error_m = 1.0
+    all_waypoints_reached = true
+    waypoints_within_radius = true
+    max_duration_s = 120
+
+Run i gets its simulator seed and its parameter draws from child i of one
+``numpy.random.SeedSequence(seed)``, so a run's values depend only on the base seed and i (not on
+the number of runs or the order they finish in). Each run is ``quadsim.fly.fly_mission`` on its
+own vehicle pair on a free instance, in parallel local processes (``--jobs``) or on a Dask
+cluster (``--scheduler tcp://HOST:PORT``: each run starts its vehicle on the worker it lands on;
+its files stay on that machine, the report is built from the returned results). The report goes
+to ``--out`` (default out/campaign/): report.md, report.json, tracking_error.png and
+worst_run_path.png; per-run folders runs/run_NNN/ hold each flight's files.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import signal
+import sys
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+from tqdm import tqdm
+
+from quadsim.fly import FlightSummary, fly_mission, plot_path
+
+DEFAULT_OUT = Path("out/campaign")
+TRACK_POINTS = 2000
+"""Most track points a run sends back for the report's plot."""
+
+_CAMPAIGN_KEYS = {"mission", "runs", "seed", "speedup", "timeout_s", "ranges", "criteria"}
+_NUMBER_CRITERIA = {
+    "max_tracking_error_m": "largest distance from the planned path <= limit (m)",
+    "rms_tracking_error_m": "RMS distance from the planned path <= limit (m)",
+    "max_duration_s": "flight time (simulated) <= limit (s)",
+}
+_BOOL_CRITERIA = {
+    "all_waypoints_reached": "the vehicle reported every navigation item reached",
+    "waypoints_within_radius": "the track came within each waypoint's acceptance radius",
+}
+
+
+class CampaignError(ValueError):
+    """A campaign file that cannot be run; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class ParamRange:
+    """A vehicle parameter drawn per run, uniformly in [low, high] (integers for INT32 parameters)."""
+
+    name: str
+    low: float
+    high: float
+    integer: bool = False
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A validated campaign."""
+
+    scenario: Path
+    mission: Path
+    runs: int
+    seed: int
+    speedup: float
+    timeout_s: float
+    """Per-run time-out, simulated s."""
+    ranges: tuple[ParamRange, ...]
+    criteria: tuple[tuple[str, float | bool], ...]
+    """(name, limit) in file order; booleans for the yes/no criteria."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything one run needs (picklable, sent to the worker)."""
+
+    index: int
+    seed: int
+    params: tuple[tuple[str, float], ...]
+    mission: str
+    scenario: str
+    speedup: float
+    timeout_s: float
+    out_dir: str
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run sends back."""
+
+    spec: RunSpec
+    summary: FlightSummary | None
+    error: str = ""
+    """Why the flight could not be set up (then ``summary`` is None)."""
+    track: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    """Down-sampled flown track: t (s), north, east, down (m)."""
+
+
+# --- the campaign file --------------------------------------------------------------------------------
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _param_limits(name: str) -> tuple[float, float, bool]:
+    """(min, max, integer) of a vehicle parameter; CampaignError if the vehicle has no such parameter."""
+    from autopilot.parameters import INT32, PARAMS
+
+    defs = {d.name: d for d in PARAMS}
+    d = defs.get(name)
+    if d is None:
+        close = difflib.get_close_matches(name, defs, n=3)
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise CampaignError(f"unknown vehicle parameter {name!r}{hint}")
+    if d.read_only:
+        raise CampaignError(f"{name} is read-only")
+    return d.min, d.max, d.ptype == INT32
+
+
+def parse_campaign(table: Any, scenario: Path, cwd: Path | None = None) -> CampaignSpec:
+    """Validate a ``[campaign]`` table (as parsed from TOML) of the scenario file ``scenario``."""
+    where = f"{scenario}: [campaign]"
+    if not isinstance(table, Mapping):
+        raise CampaignError(f"{scenario}: has no [campaign] table (a campaign needs at least: mission = \"FILE\")")
+    unknown = set(table) - _CAMPAIGN_KEYS
+    if unknown:
+        raise CampaignError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
+                            f"(known: {', '.join(sorted(_CAMPAIGN_KEYS))})")
+    mission = table.get("mission")
+    if not isinstance(mission, str) or not mission:
+        raise CampaignError(f"{where} mission: must be the path of a mission file (text), got {mission!r}")
+    mission_path = _resolve(Path(mission), scenario.parent, cwd or Path.cwd(), f"{where} mission")
+    runs = table.get("runs", 10)
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise CampaignError(f"{where} runs: must be a whole number >= 1, got {runs!r}")
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise CampaignError(f"{where} seed: must be a whole number >= 0, got {seed!r}")
+    speedup = table.get("speedup", 0.0)
+    if not _number(speedup) or speedup < 0:
+        raise CampaignError(f"{where} speedup: must be a number >= 0 (0 = as fast as possible), got {speedup!r}")
+    criteria = _parse_criteria(table.get("criteria", {}), f"{where}.criteria")
+    limits = dict(criteria)
+    default_timeout = 2.0 * float(limits["max_duration_s"]) if "max_duration_s" in limits else 600.0
+    timeout = table.get("timeout_s", default_timeout)
+    if not _number(timeout) or timeout <= 0:
+        raise CampaignError(f"{where} timeout_s: must be a number of simulated seconds > 0, got {timeout!r}")
+    ranges = _parse_ranges(table.get("ranges", {}), f"{where}.ranges")
+    return CampaignSpec(scenario, mission_path, runs, seed, float(speedup), float(timeout), ranges, criteria)
+
+
+def _resolve(path: Path, base: Path, cwd: Path, what: str) -> Path:
+    if path.is_absolute():
+        tried = [path]
+    else:
+        tried = [base / path, cwd / path]
+    for p in tried:
+        if p.is_file():
+            return p
+    raise CampaignError(f"{what}: file not found (looked for {' and '.join(str(t) for t in tried)})")
+
+
+def _parse_criteria(table: Any, where: str) -> tuple[tuple[str, float | bool], ...]:
+    if not isinstance(table, Mapping):
+        raise CampaignError(f"{where}: must be a table of criteria")
+    out: list[tuple[str, float | bool]] = []
+    for name, value in table.items():
+        if name in _NUMBER_CRITERIA:
+            if not _number(value) or value <= 0:
+                raise CampaignError(f"{where} {name}: must be a number > 0, got {value!r}")
+            out.append((name, float(value)))
+        elif name in _BOOL_CRITERIA:
+            if not isinstance(value, bool):
+                raise CampaignError(f"{where} {name}: must be true or false, got {value!r}")
+            out.append((name, value))
+        else:
+            known = sorted(_NUMBER_CRITERIA) + sorted(_BOOL_CRITERIA)
+            raise CampaignError(f"{where}: unknown criterion {name!r} (known: {', '.join(known)})")
+    return tuple(out)
+
+
+def _parse_ranges(table: Any, where: str) -> tuple[ParamRange, ...]:
+    if not isinstance(table, Mapping):
+        raise CampaignError(f"{where}: must be a table NAME = [low, high]")
+    out = []
+    for name, value in table.items():
+        if _number(value):
+            low = high = float(value)
+        elif (isinstance(value, list) and len(value) == 2 and all(_number(v) for v in value)):
+            low, high = float(value[0]), float(value[1])
+        else:
+            raise CampaignError(f"{where} {name}: must be [low, high] (two numbers) or one number, got {value!r}")
+        if low > high:
+            raise CampaignError(f"{where} {name}: low {low:g} is above high {high:g}")
+        try:
+            pmin, pmax, integer = _param_limits(name)
+        except CampaignError as exc:
+            raise CampaignError(f"{where} {name}: {exc}") from None
+        if low < pmin or high > pmax:
+            raise CampaignError(f"{where} {name}: [{low:g}, {high:g}] is outside the parameter's range "
+                                f"[{pmin:g}, {pmax:g}]")
+        if integer and (low != math.floor(low) or high != math.floor(high)):
+            raise CampaignError(f"{where} {name}: an integer parameter needs whole-number bounds")
+        out.append(ParamRange(name, low, high, integer))
+    return tuple(out)
+
+
+def load_campaign(path: str | Path, cwd: Path | None = None) -> CampaignSpec:
+    """Read and validate a scenario file with a [campaign] table (CampaignError on any problem)."""
+    from sitl.scenario import Scenario, ScenarioError
+
+    p = Path(path)
+    try:
+        scenario = Scenario.load(p)
+    except ScenarioError as exc:
+        raise CampaignError(str(exc)) from None
+    return parse_campaign(scenario.extra.get("campaign"), p, cwd)
+
+
+# --- sampling -------------------------------------------------------------------------------------------
+
+
+def plan_runs(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int | None = None) -> list[RunSpec]:
+    """The runs' seeds and parameter values: run i from child i of SeedSequence(spec.seed)."""
+    n = spec.runs if runs is None else runs
+    if n < 1:
+        raise CampaignError(f"runs must be >= 1, got {n}")
+    children = np.random.SeedSequence(spec.seed).spawn(n)
+    out = []
+    for i, child in enumerate(children):
+        sim_ss, param_ss = child.spawn(2)
+        rng = np.random.default_rng(param_ss)
+        params = []
+        for r in sorted(spec.ranges, key=lambda r: r.name):
+            if r.integer:
+                value = float(rng.integers(int(r.low), int(r.high), endpoint=True))
+            else:
+                value = float(rng.uniform(r.low, r.high))
+            params.append((r.name, value))
+        out.append(RunSpec(
+            index=i, seed=int(sim_ss.generate_state(1)[0] & 0x7FFFFFFF), params=tuple(params),
+            mission=str(spec.mission), scenario=str(spec.scenario), speedup=spec.speedup, timeout_s=spec.timeout_s,
+            out_dir=str(Path(out_dir) / "runs" / f"run_{i:03d}"),
+        ))
+    return out
+
+
+# --- running ---------------------------------------------------------------------------------------------
+
+
+def run_one(run: RunSpec) -> RunResult:
+    """Fly one run (in a worker); never raises for a failed flight: the result says what happened."""
+    try:
+        summary = fly_mission(run.mission, run.speedup, None, run.out_dir, run.scenario, run.seed, run.timeout_s,
+                              params=dict(run.params), log=None)
+    except Exception as exc:  # a run that cannot be set up is a failed run, not a failed campaign
+        return RunResult(run, None, f"{type(exc).__name__}: {exc}")
+    track = np.zeros((0, 4))
+    csv_path = Path(run.out_dir) / "track.csv"
+    if csv_path.is_file():
+        data = np.loadtxt(csv_path, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+        step = max(1, math.ceil(len(data) / TRACK_POINTS))
+        track = data[::step]
+    return RunResult(run, summary, "", track)
+
+
+def _worker_init() -> None:
+    # A worker ended with SIGTERM must still stop its vehicle's processes (the with-blocks' exits run).
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+
+
+def run_local(runs: Sequence[RunSpec], jobs: int, progress: bool = True) -> list[RunResult]:
+    """Run in ``jobs`` local worker processes; results in run order."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    results: dict[int, RunResult] = {}
+    bar = tqdm(total=len(runs), desc="campaign", unit="run", disable=not progress)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+        pending = {pool.submit(run_one, r): r for r in runs}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    run = pending.pop(fut)
+                    try:
+                        results[run.index] = fut.result()
+                    except Exception as exc:  # the worker process itself died
+                        results[run.index] = RunResult(run, None, f"worker failed: {type(exc).__name__}: {exc}")
+                    bar.update(1)
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+        finally:
+            bar.close()
+    return [results[r.index] for r in runs]
+
+
+def run_dask(runs: Sequence[RunSpec], address: str, progress: bool = True) -> list[RunResult]:
+    """Run on the Dask cluster whose scheduler is at ``address``; results in run order."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:
+        raise RuntimeError("--scheduler needs Dask: pip install 'quadsim[dask]'") from exc
+    results: dict[int, RunResult] = {}
+    with Client(address, timeout=30) as client:
+        futures = {client.submit(run_one, r, pure=False): r for r in runs}
+        bar = tqdm(total=len(runs), desc="campaign", unit="run", disable=not progress)
+        try:
+            for fut in as_completed(futures):
+                run = futures[fut]
+                try:
+                    results[run.index] = fut.result()
+                except Exception as exc:  # the task was lost (worker died)
+                    results[run.index] = RunResult(run, None, f"task failed: {type(exc).__name__}: {exc}")
+                bar.update(1)
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+        finally:
+            bar.close()
+    return [results[r.index] for r in runs]
+
+
+# --- judging and reporting -------------------------------------------------------------------------------
+
+
+def evaluate(criteria: Iterable[tuple[str, float | bool]], summary: FlightSummary | None) -> dict[str, bool]:
+    """Pass (True) / fail per criterion, "completed" first; a run without a summary fails all."""
+    out = {"completed": summary is not None and summary.completed}
+    for name, limit in criteria:
+        if summary is None:
+            out[name] = False
+        elif name == "max_tracking_error_m":
+            out[name] = summary.max_error_m <= float(limit)  # NaN (no samples) fails
+        elif name == "rms_tracking_error_m":
+            out[name] = summary.rms_error_m <= float(limit)
+        elif name == "max_duration_s":
+            out[name] = summary.completed and summary.flight_time_s <= float(limit)
+        elif name == "all_waypoints_reached":
+            out[name] = summary.all_waypoints_reached or not limit
+        elif name == "waypoints_within_radius":
+            out[name] = (bool(summary.waypoints) and all(w.within_radius for w in summary.waypoints)) or not limit
+        else:
+            raise ValueError(f"unknown criterion {name!r}")
+    return out
+
+
+def _fmt(v: float, digits: int = 2) -> str:
+    return "–" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _worst(results: Sequence[RunResult], verdicts: Sequence[Mapping[str, bool]]) -> int | None:
+    flown = [i for i, r in enumerate(results) if r.summary is not None and len(r.track)]
+    if not flown:
+        return None
+
+    def key(i: int) -> tuple[int, float]:
+        err = results[i].summary.max_error_m  # type: ignore[union-attr]
+        return (sum(not ok for ok in verdicts[i].values()), err if math.isfinite(err) else math.inf)
+
+    return max(flown, key=key)
+
+
+def plot_errors(path: Path, results: Sequence[RunResult], limits: Mapping[str, float | bool]) -> Path:
+    """Histogram of the runs' max and RMS tracking errors, with the criteria's limits."""
+    fig = Figure(figsize=(8, 4.5), layout="constrained")
+    ax = fig.subplots()
+    maxes = [r.summary.max_error_m for r in results if r.summary is not None and math.isfinite(r.summary.max_error_m)]
+    rmses = [r.summary.rms_error_m for r in results if r.summary is not None and math.isfinite(r.summary.rms_error_m)]
+    values = maxes + rmses
+    bins = np.linspace(0.0, max(values) * 1.05, 21) if values and max(values) > 0 else 10
+    if maxes:
+        ax.hist(maxes, bins=bins, alpha=0.6, color="tab:red", label="max per run")
+    if rmses:
+        ax.hist(rmses, bins=bins, alpha=0.6, color="tab:blue", label="RMS per run")
+    for name, colour in (("max_tracking_error_m", "tab:red"), ("rms_tracking_error_m", "tab:blue")):
+        if name in limits:
+            ax.axvline(float(limits[name]), color=colour, ls="--", lw=1.2, label=f"limit {name}")
+    ax.set_xlabel("tracking error (m)")
+    ax.set_ylabel("runs")
+    ax.set_title(f"tracking error over {len(results)} runs")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def write_report(out_dir: str | Path, spec: CampaignSpec, results: Sequence[RunResult]) -> bool:
+    """report.md, report.json and the plots; returns True if every run met every criterion."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    verdicts = [evaluate(spec.criteria, r.summary) for r in results]
+    passed = [all(v.values()) for v in verdicts]
+    ok = all(passed)
+    names = ["completed"] + [n for n, _ in spec.criteria]
+    limits = dict(spec.criteria)
+    pnames = sorted({name for r in results for name, _ in r.spec.params})
+    plots = {"tracking_error": plot_errors(out / "tracking_error.png", results, limits).name}
+    worst = _worst(results, verdicts)
+    if worst is not None:
+        w = results[worst]
+        s = w.summary
+        assert s is not None
+        plots["worst_run_path"] = plot_path(
+            out / "worst_run_path.png", np.array(s.planned_path).reshape(-1, 3), s.waypoints, w.track,
+            f"worst run {w.spec.index} (seed {w.spec.seed}): max error {_fmt(s.max_error_m)} m").name
+
+    md = [
+        f"# Campaign report: {spec.scenario.name}",
+        "",
+        f"- scenario: `{spec.scenario}`",
+        f"- mission: `{spec.mission}`",
+        f"- runs: {len(results)}, base seed {spec.seed}, speed-up {spec.speedup:g}, time-out {spec.timeout_s:g} s",
+        f"- result: **{'PASS' if ok else 'FAIL'}**: {sum(passed)} of {len(results)} runs met every criterion",
+        "",
+        "## Criteria",
+        "",
+        "| criterion | limit | runs passing |",
+        "|---|---|---|",
+    ]
+    descriptions = {**_NUMBER_CRITERIA, **_BOOL_CRITERIA, "completed": "mission complete (landed, disarmed)"}
+    for n in names:
+        limit = "yes" if n == "completed" else (str(limits[n]).lower() if isinstance(limits[n], bool) else f"{limits[n]:g}")
+        md.append(f"| {n}: {descriptions[n]} | {limit} | {sum(v[n] for v in verdicts)} / {len(results)} |")
+    md += ["", "## Runs", ""]
+    header = ["run", "seed", *pnames, "duration (s)", "max err (m)", "RMS err (m)", *names, "result"]
+    md.append("| " + " | ".join(header) + " |")
+    md.append("|" + "---|" * len(header))
+    for r, v, p in zip(results, verdicts, passed):
+        values = dict(r.spec.params)
+        s = r.summary
+        cells = [str(r.spec.index), str(r.spec.seed), *[f"{values[n]:.3g}" if n in values else "" for n in pnames],
+                 _fmt(s.flight_time_s, 1) if s else "–", _fmt(s.max_error_m) if s else "–",
+                 _fmt(s.rms_error_m) if s else "–", *["pass" if v[n] else "**fail**" for n in names],
+                 "PASS" if p else "**FAIL**"]
+        md.append("| " + " | ".join(cells) + " |")
+    problems = [(r.spec.index, r.error or (r.summary.reason if r.summary else "")) for r in results
+                if r.error or (r.summary is not None and not r.summary.completed)]
+    if problems:
+        md += ["", "## Runs that did not complete", ""]
+        md += [f"- run {i}: {text.splitlines()[0] if text else 'not completed'}" for i, text in problems]
+    md += ["", "## Plots", "", f"![tracking error]({plots['tracking_error']})"]
+    if "worst_run_path" in plots:
+        md.append(f"![worst run]({plots['worst_run_path']})")
+    md.append("")
+    (out / "report.md").write_text("\n".join(md))
+
+    report = {
+        "scenario": str(spec.scenario),
+        "mission": str(spec.mission),
+        "base_seed": spec.seed,
+        "speedup": spec.speedup,
+        "timeout_s": spec.timeout_s,
+        "ranges": [{"name": r.name, "low": r.low, "high": r.high, "integer": r.integer} for r in spec.ranges],
+        "criteria": dict(spec.criteria),
+        "passed": ok,
+        "runs_passed": sum(passed),
+        "worst_run": None if worst is None else results[worst].spec.index,
+        "runs": [
+            {
+                "index": r.spec.index, "seed": r.spec.seed, "params": dict(r.spec.params), "out_dir": r.spec.out_dir,
+                "passed": p, "criteria": v, "error": r.error,
+                "summary": r.summary.to_dict() if r.summary is not None else None,
+            }
+            for r, v, p in zip(results, verdicts, passed)
+        ],
+        "plots": plots,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return ok
+
+
+def run_campaign(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int | None = None, jobs: int = 1,
+                 scheduler: str | None = None, progress: bool = True) -> tuple[bool, list[RunResult]]:
+    """Plan, run (locally or on Dask) and report; returns (all passed, results)."""
+    planned = plan_runs(spec, out_dir, runs)
+    if scheduler:
+        results = run_dask(planned, scheduler, progress)
+    else:
+        results = run_local(planned, jobs, progress)
+    return write_report(out_dir, spec, results), results
+
+
+def main(args: Any, say: Callable[[str], None] = print) -> int:
+    """``quad-sim campaign`` with parsed arguments: 0 all passed, 1 a criterion failed, 2 a bad campaign."""
+    try:
+        spec = load_campaign(args.scenario)
+        if args.seed is not None:
+            spec = _replace(spec, seed=args.seed)
+        if args.speedup is not None:
+            spec = _replace(spec, speedup=args.speedup)
+        if args.jobs < 1:
+            raise CampaignError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.scheduler and not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+            raise CampaignError(f"--scheduler wants a Dask address like tcp://HOST:PORT, got {args.scheduler!r}")
+        ok, results = run_campaign(spec, args.out, args.runs, args.jobs, args.scheduler, not args.no_progress)
+    except CampaignError as exc:
+        print(f"quad-sim campaign: error: {exc}", file=sys.stderr)
+        return 2
+    passed = sum(all(evaluate(spec.criteria, r.summary).values()) for r in results)
+    say(f"{passed} of {len(results)} runs passed every criterion; report: {Path(args.out) / 'report.md'}")
+    return 0 if ok else 1
+
+
+def _replace(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
+    if "seed" in changes and (changes["seed"] < 0):
+        raise CampaignError(f"--seed must be >= 0, got {changes['seed']}")
+    if "speedup" in changes and not changes["speedup"] >= 0:
+        raise CampaignError(f"--speedup must be >= 0, got {changes['speedup']}")
+    return replace(spec, **changes)

@@ -1,0 +1,375 @@
+"""Start and stop one simulated vehicle: the simulator and the autopilot process, like sim_vehicle.py.
+
+``VehicleProcesses`` runs ``python -m sitl`` and ``python -m autopilot`` for one instance N
+(vehicle N+1, simulator port 4560+N, API port 14540+N, CONVENTIONS.md), with their output in log
+files, and opens a private ground-station link to the autopilot (a ``GroundStation`` on a free UDP
+port, given to the autopilot as ``--out udpout:127.0.0.1:PORT``). It waits until the vehicle
+heartbeats there. ``stop()`` ends both processes (SIGTERM, then SIGKILL after a timeout); it runs
+on leaving the ``with`` block, on exceptions, on Ctrl-C and at interpreter exit, so no process it
+started outlives it. The children stay in the caller's process group, so a signal to the whole
+group (a terminal's Ctrl-C, a CI job being cancelled) reaches them too.
+
+Instances are reserved with a lock file per instance in the temp folder, so parallel runs
+(campaign workers, tests side by side) never pick the same one.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from collections import deque
+from pathlib import Path
+from typing import IO, Callable, Sequence
+
+from quadsim.gcs import GcsError, GroundStation
+from sitl.frames import DEFAULT_HOME, GeoOrigin, parse_home
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no cross-process reservation
+    fcntl = None  # type: ignore[assignment]
+
+SITL_BASE_PORT = 4560
+"""The simulator of instance N binds 127.0.0.1:(4560 + N)."""
+API_BASE_PORT = 14540
+"""The autopilot of instance N sends to 127.0.0.1:(14540 + N) (MAVSDK, scripts)."""
+GCS_PORT = 14550
+"""Every autopilot sends to 127.0.0.1:14550 (QGroundControl, MAVProxy)."""
+MAX_INSTANCE = 254
+"""System id N + 1 must fit MAVLink's 1..255."""
+
+
+class VehicleStartError(RuntimeError):
+    """The vehicle's processes could not be started or did not come up; the message has their log tails."""
+
+
+def instance_ports(instance: int) -> tuple[int, int]:
+    """(simulator port, API port) of an instance."""
+    return SITL_BASE_PORT + instance, API_BASE_PORT + instance
+
+
+def _check_instance(instance: int) -> None:
+    if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
+        raise ValueError(f"instance must be an integer in 0..{MAX_INSTANCE}, got {instance!r}")
+    if API_BASE_PORT + instance == GCS_PORT:
+        raise ValueError(f"instance {instance} would use the ground-station port {GCS_PORT} as its API port")
+
+
+def _udp_port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def instance_is_free(instance: int) -> bool:
+    """True if nobody has bound the instance's simulator or API port on 127.0.0.1 (UDP)."""
+    return all(_udp_port_free(p) for p in instance_ports(instance))
+
+
+def _candidates(start: int) -> list[int]:
+    ids = [i for i in range(MAX_INSTANCE + 1) if API_BASE_PORT + i != GCS_PORT]
+    k = next((j for j, i in enumerate(ids) if i >= start), 0)
+    return ids[k:] + ids[:k]
+
+
+def free_instance(start: int | None = None) -> int:
+    """An instance whose simulator and API ports are free, scanning upward from ``start``.
+
+    The default start (20 + pid mod 200) spreads parallel processes over different instances and
+    keeps clear of the low numbers people use by hand. RuntimeError if none is free.
+    """
+    first = 20 + os.getpid() % 200 if start is None else start
+    for i in _candidates(first):
+        if instance_is_free(i):
+            return i
+    raise RuntimeError("no free simulator instance: UDP ports 4560-4814 / 14540-14794 are all in use")
+
+
+class _InstanceLock:
+    """An exclusive, non-blocking lock on ``quadsim-instance-N.lock`` in the temp folder."""
+
+    def __init__(self, instance: int) -> None:
+        self.instance = instance
+        self._file: IO[bytes] | None = None
+
+    def acquire(self) -> bool:
+        if fcntl is None:
+            return True
+        path = Path(tempfile.gettempdir()) / f"quadsim-instance-{self.instance}.lock"
+        f = open(path, "ab")
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            return False
+        self._file = f
+        return True
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()  # closing drops the flock
+            self._file = None
+
+
+def _reserve(instance: int | None) -> _InstanceLock:
+    if instance is not None:
+        _check_instance(instance)
+        lock = _InstanceLock(instance)
+        if not lock.acquire():
+            raise VehicleStartError(f"instance {instance} is in use by another quad-sim process")
+        if not instance_is_free(instance):
+            lock.release()
+            sitl, api = instance_ports(instance)
+            raise VehicleStartError(f"instance {instance}: UDP port {sitl} or {api} on 127.0.0.1 is already in use")
+        return lock
+    start = None
+    for _ in range(MAX_INSTANCE + 1):
+        candidate = free_instance(start)
+        lock = _InstanceLock(candidate)
+        if lock.acquire():
+            if instance_is_free(candidate):
+                return lock
+            lock.release()
+        start = candidate + 1
+    raise VehicleStartError("no free simulator instance (all reserved by other quad-sim processes)")
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        with open(path, "r", encoding="utf-8", errors="replace") as f:
+            return "".join(deque(f, maxlen=lines)).rstrip()
+    except OSError:
+        return "(no log)"
+
+
+class VehicleProcesses:
+    """The simulator and autopilot processes of one vehicle, with a ground-station link to it.
+
+    ``instance``: None picks a free one. ``speedup``: simulated seconds per wall second (0 = as
+    fast as possible). ``home``: ``"LAT,LON,ALT[,HDG]"`` (default: CONVENTIONS' home).
+    ``seed``: the simulator's random seed. ``scenario``: a scenario TOML file for the simulator.
+    ``state_dir``: the autopilot's persistent state folder; None uses a fresh temporary folder
+    (removed at stop), so every start has default parameters and no mission. ``out``: extra
+    autopilot links (pymavlink connection strings). ``default_links``: keep the autopilot's links
+    to 14550 and 14540+N. ``log``: folder for ``sitl.log`` and ``autopilot.log`` (each process's
+    stdout and stderr); None uses a temporary folder, removed at a clean stop.
+    ``sim_log``: the simulator's ground-truth log (``--log``). ``tlog``: the ground station's
+    telemetry log. ``on_statustext``: called with the vehicle's STATUSTEXTs.
+    """
+
+    def __init__(
+        self,
+        instance: int | None = None,
+        speedup: float = 1.0,
+        home: str | None = None,
+        seed: int = 0,
+        scenario: str | Path | None = None,
+        state_dir: str | Path | None = None,
+        out: Sequence[str] = (),
+        default_links: bool = True,
+        log: str | Path | None = None,
+        *,
+        sim_log: str | Path | None = None,
+        tlog: str | Path | None = None,
+        autopilot: str = "px4",
+        ready_timeout: float = 120.0,
+        stop_timeout: float = 5.0,
+        on_statustext: Callable[[float, int, str], None] | None = None,
+    ) -> None:
+        if not speedup >= 0:
+            raise ValueError(f"speedup must be >= 0, got {speedup!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        self.home: GeoOrigin = DEFAULT_HOME
+        if home is not None:
+            self.home, _ = parse_home(home)  # ValueError with the reason
+        if scenario is not None and not Path(scenario).is_file():
+            raise ValueError(f"{scenario}: scenario file not found")
+        if autopilot not in ("px4", "generic"):
+            raise ValueError(f"autopilot must be 'px4' or 'generic', got {autopilot!r}")
+        if instance is not None:
+            _check_instance(instance)
+        self._requested_instance = instance
+        self.speedup = float(speedup)
+        self._home_arg = home
+        self.seed = seed
+        self.scenario = Path(scenario) if scenario is not None else None
+        self._state_arg = Path(state_dir) if state_dir is not None else None
+        self.out = list(out)
+        self.default_links = default_links
+        self._log_arg = Path(log) if log is not None else None
+        self.sim_log = Path(sim_log) if sim_log is not None else None
+        self._tlog = tlog
+        self.autopilot = autopilot
+        self.ready_timeout = ready_timeout
+        self.stop_timeout = stop_timeout
+        self._on_statustext = on_statustext
+        self._lock: _InstanceLock | None = None
+        self._procs: dict[str, subprocess.Popen] = {}
+        self._temp_dirs: list[Path] = []
+        self._failed = False
+        self.instance: int = -1
+        self.gcs: GroundStation | None = None
+        self.log_dir: Path | None = None
+        self.state_dir: Path | None = None
+
+    # -- life cycle ------------------------------------------------------------------------------
+
+    def __enter__(self) -> "VehicleProcesses":
+        """Start (unless ``start()`` was called already); the block's end stops everything."""
+        return self if self._lock is not None else self.start()
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is not None and not issubclass(exc_type, (KeyboardInterrupt, SystemExit)):  # type: ignore[arg-type]
+            self._failed = True
+        self.stop()
+
+    @property
+    def sysid(self) -> int:
+        """The vehicle's MAVLink system id."""
+        return self.instance + 1
+
+    def log_path(self, name: str) -> Path:
+        """The log file of process ``name`` ("sitl" or "autopilot")."""
+        assert self.log_dir is not None, "not started"
+        return self.log_dir / f"{name}.log"
+
+    def start(self) -> "VehicleProcesses":
+        """Start both processes and wait until the vehicle heartbeats on the ground-station link."""
+        if self._lock is not None:
+            raise RuntimeError("VehicleProcesses already started")
+        atexit.register(self.stop)
+        try:
+            self._lock = _reserve(self._requested_instance)
+            self.instance = self._lock.instance
+            self.log_dir = self._log_arg or self._temp_dir("log")
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self.state_dir = self._state_arg or self._temp_dir("state")
+            speed = self.speedup
+            self.gcs = GroundStation(
+                target_system=self.sysid,
+                tlog=self._tlog,
+                health_check=self.check_alive,
+                min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
+                on_statustext=self._on_statustext,
+            )
+            self._spawn("sitl", self._sitl_args())
+            self._spawn("autopilot", self._autopilot_args(self.gcs.port))
+            self.gcs.wait_heartbeat(self.ready_timeout)
+            # The autopilot owns the SIM_* parameters and sends them all to the simulator when the
+            # link comes up, SIM_SPEEDUP included, which would replace the simulator's --speedup.
+            self.gcs.set_param("SIM_SPEEDUP", self.speedup)
+        except BaseException as exc:
+            self._failed = True
+            self.stop()
+            if isinstance(exc, (OSError, TimeoutError, GcsError)):
+                raise VehicleStartError(f"vehicle {self.sysid} did not start: {exc}{self._log_report()}") from exc
+            raise
+        return self
+
+    def _temp_dir(self, kind: str) -> Path:
+        d = Path(tempfile.mkdtemp(prefix=f"quadsim-{self.instance}-{kind}-"))
+        self._temp_dirs.append(d)
+        return d
+
+    def _sitl_args(self) -> list[str]:
+        args = ["--instance", str(self.instance), "--speedup", f"{self.speedup:g}", "--seed", str(self.seed)]
+        if self._home_arg is not None:
+            args += ["--home", self._home_arg]
+        if self.scenario is not None:
+            args += ["--scenario", str(self.scenario)]
+        if self.sim_log is not None:
+            args += ["--log", str(self.sim_log)]
+        return args
+
+    def _autopilot_args(self, gcs_port: int) -> list[str]:
+        args = ["--instance", str(self.instance), "--state-dir", str(self.state_dir)]
+        if not self.default_links:
+            args.append("--no-default-links")
+        for conn in [*self.out, f"udpout:127.0.0.1:{gcs_port}"]:
+            args += ["--out", conn]
+        if self.autopilot != "px4":
+            args += ["--autopilot", self.autopilot]
+        return args
+
+    def _spawn(self, name: str, args: list[str]) -> None:
+        cmd = [sys.executable, "-m", name, *args]
+        with open(self.log_path(name), "wb") as logf:
+            logf.write(f"$ {' '.join(cmd)}\n".encode())
+            logf.flush()
+            self._procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT)
+
+    def check_alive(self) -> str | None:
+        """None while both processes run; else which one ended, with its exit code and log tail."""
+        for name, proc in self._procs.items():
+            rc = proc.poll()
+            if rc is not None:
+                self._failed = True
+                return f"the {name} process of vehicle {self.sysid} exited with code {rc}{self._log_report(name)}"
+        return None
+
+    def _log_report(self, only: str | None = None) -> str:
+        if self.log_dir is None:
+            return ""
+        names = [only] if only else list(self._procs)
+        return "".join(f"\n--- last lines of {self.log_path(n)} ---\n{_tail(self.log_path(n))}" for n in names)
+
+    def stop(self) -> None:
+        """Stop both processes (autopilot first), close the link and release the instance; idempotent."""
+        atexit.unregister(self.stop)
+        for name in ("autopilot", "sitl"):
+            proc = self._procs.get(name)
+            if proc is not None:
+                rc = stop_process(proc, self.stop_timeout)
+                if rc not in (0, 130, 143, -2, -15):  # a clean exit, or ended by SIGINT / SIGTERM
+                    self._failed = True
+        self._procs.clear()
+        if self.gcs is not None:
+            self.gcs.close()
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+        for d in self._temp_dirs:
+            if self._failed and d == self.log_dir:
+                print(f"quad-sim: vehicle logs kept in {d}", file=sys.stderr)
+                continue
+            shutil.rmtree(d, ignore_errors=True)
+        self._temp_dirs.clear()
+
+    # -- what users connect to -------------------------------------------------------------------------
+
+    def connection_help(self) -> str:
+        """How to connect ground stations and scripts to this vehicle (text for the console)."""
+        sitl_port, api_port = instance_ports(self.instance)
+        lines = [f"vehicle {self.sysid} (instance {self.instance}) is up; simulator on UDP 127.0.0.1:{sitl_port}"]
+        if self.default_links:
+            lines += [
+                f"  QGroundControl : listens on UDP {GCS_PORT} by default: just start it",
+                f"  MAVProxy       : mavproxy.py --master=udpin:127.0.0.1:{GCS_PORT}",
+                f"  MAVSDK         : await System().connect(system_address=\"udpin://0.0.0.0:{api_port}\")",
+                f"  pymavlink      : mavutil.mavlink_connection(\"udpin:127.0.0.1:{api_port}\")",
+            ]
+        for conn in self.out:
+            lines.append(f"  extra link     : {conn}")
+        assert self.log_dir is not None
+        lines.append(f"  logs           : {self.log_dir}")
+        return "\n".join(lines)
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGTERM ``proc``, SIGKILL it if it has not ended after ``timeout`` s; returns its exit code."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            return proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait()

@@ -1,0 +1,557 @@
+"""The simulated world around the vehicle: wind, turbulence, gusts, pushes, rotor faults, plant errors.
+
+Everything is driven by the SIM_* parameters (ArduPilot SITL's names and units where
+ArduPilot has them, CONVENTIONS.md "Simulator parameters"), so a ground station or a
+scenario file changes the world at run time. Once per control period the SITL server calls
+``Environment.step`` and holds the returned vector (``sitl.dynamics`` E_* layout) for that
+period; ``plant_params`` is the vehicle the model integrates, which may differ from the one the
+autopilot believes in.
+
+Frames: the model frame is x North, y West, z Up; NED = (x, -y, -z); body FRD = (x, -y, -z) of
+the paper's body axes.
+
+Randomness: one ``numpy.random.Generator`` (the one passed in) and a fixed number of draws per
+step (``DRAWS_PER_STEP``), whatever the parameters, so a run is a function of its seed and its
+parameter history, and changing one disturbance (say the random force) leaves the turbulence
+sample path of the same seed unchanged.
+
+Design choices (documented here so scripts can rely on them):
+
+* Steady wind: ArduPilot's formula, SIM_WIND_DIR the direction it blows from, SIM_WIND_DIR_Z > 0
+  blowing upward. Changes apply at once (ramp them with a scenario file for a smooth change).
+* Turbulence: Dryden, MIL-F-8785C 3.7.2.3 / MIL-HDBK-1797 low-altitude form (scales from the
+  height above ground, vertical sigma per the standard's ratio, about half of SIM_WIND_TURB near
+  the ground), exact discretisation of the shaping filters; see ``_DrydenComponent``.
+* Gust: full 1-cosine (``one_minus_cosine``). Setting SIM_GUST_START schedules one gust (-1 = now);
+  SIM_GUST_SPD, _DIR and _DUR are read when the gust begins; a new start replaces a pending or
+  running gust; 0 cancels; at the end SIM_GUST_START returns to 0.
+* Push / twist: ArduPilot's semantics: setting SIM_SHOVE_TIME / SIM_TWIST_TIME (ms) starts it now
+  with the SIM_SHOVE_* / SIM_TWIST_* values in effect, and the time returns to 0 when it is over.
+  ``drain_param_changes`` lists such self-made changes for the server to report.
+* Timed events enter each step as their mean over the step, so impulses are exact at any rate.
+* Payload: a point mass at the centre of mass (adds mass, not inertia); SIM_INERTIA_SCL models an
+  inertia error separately. Plant errors never touch the autopilot's own model.
+* SIM_THRUST_SCALE / SIM_DRAG_SCALE / SIM_YAWDRAG_SCL / SIM_INERTIA_SCL multiply k, (A_x, A_y,
+  A_z), b and (Ixx, Iyy, Izz). (The 16-character MAVLink limit shortens the last two names.)
+
+Pure computation: no I/O, no clocks; time is the simulated time the caller passes in.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND, ENV_SIZE
+from sitl.params import VehicleParams
+
+if (E_WIND, E_FORCE, E_TORQUE, E_MUL, ENV_SIZE) != (0, 3, 6, 9, 13):  # Environment.step writes this layout
+    raise ImportError("sitl.environment expects the E_* layout wind(3), force(3), torque(3), rotor multipliers(4)")
+
+FT = 0.3048
+"""One foot, m (MIL-F-8785C states its turbulence scales in feet)."""
+
+
+@dataclass(frozen=True)
+class SimParamDef:
+    """One simulator parameter (a SIM_* name a ground station can set)."""
+
+    name: str
+    """Parameter id, at most 16 characters (MAVLink param_id)."""
+    default: float
+    """Value at start-up."""
+    min: float
+    """Smallest accepted value."""
+    max: float
+    """Largest accepted value."""
+    unit: str
+    """Unit of the value ("" when dimensionless)."""
+    description: str
+    """What it does, one line."""
+    integer: bool = False
+    """Only whole numbers are accepted (a bit mask)."""
+    trigger: bool = False
+    """Setting it starts an event (a push, a twist, a gust) and the simulator puts it back to its
+    default when the event is over: a parameter store should neither persist it nor re-send it on
+    reconnection (that would repeat the event)."""
+
+
+_P = SimParamDef
+SIM_PARAMS: tuple[SimParamDef, ...] = (
+    _P("SIM_WIND_SPD", 0.0, 0.0, 50.0, "m/s", "Steady wind speed"),
+    _P("SIM_WIND_DIR", 0.0, -360.0, 360.0, "deg", "Direction the steady wind blows from (0 = from North, 90 = East)"),
+    _P("SIM_WIND_DIR_Z", 0.0, -90.0, 90.0, "deg", "Vertical angle of the steady wind (as ArduPilot: > 0 blows up)"),
+    _P("SIM_WIND_TURB", 0.0, 0.0, 20.0, "m/s", "Turbulence intensity: sigma of the horizontal Dryden components"),
+    _P("SIM_GUST_SPD", 0.0, 0.0, 50.0, "m/s", "Peak speed of the 1-cosine discrete gust"),
+    _P("SIM_GUST_DIR", 0.0, -360.0, 360.0, "deg", "Direction the gust blows from (0 = from North)"),
+    _P("SIM_GUST_DUR", 1.0, 0.01, 60.0, "s", "Duration of the gust (peak at half of it)"),
+    _P("SIM_GUST_START", 0.0, -1.0, 1.0e7, "s",
+       "Sim time (> 0) at which a gust starts; -1 = now; 0 = none (reset to 0 when it ends)", trigger=True),
+    _P("SIM_SHOVE_X", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, North"),
+    _P("SIM_SHOVE_Y", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, East"),
+    _P("SIM_SHOVE_Z", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, Down"),
+    _P("SIM_SHOVE_TIME", 0.0, 0.0, 60000.0, "ms",
+       "Setting it pushes for this long, starting now (reset to 0 when done)", trigger=True),
+    _P("SIM_TWIST_X", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body forward"),
+    _P("SIM_TWIST_Y", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body right"),
+    _P("SIM_TWIST_Z", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body down"),
+    _P("SIM_TWIST_TIME", 0.0, 0.0, 60000.0, "ms",
+       "Setting it twists for this long, starting now (reset to 0 when done)", trigger=True),
+    _P("SIM_FORCE_RND", 0.0, 0.0, 20.0, "N", "Sigma of a random horizontal force on each axis (paper Fig. 14)"),
+    _P("SIM_FORCE_TC", 1.0, 0.01, 600.0, "s", "The random force is resampled every SIM_FORCE_TC seconds"),
+    _P("SIM_ENGINE_FAIL", 0.0, 0.0, 15.0, "", "Bit mask of the rotors SIM_ENGINE_MUL applies to (bit 0 = rotor 1)",
+       integer=True),
+    _P("SIM_ENGINE_MUL", 1.0, 0.0, 1.0, "", "Thrust multiplier of the rotors in SIM_ENGINE_FAIL (0 = dead)"),
+    _P("SIM_PAYLOAD_KG", 0.0, 0.0, 5.0, "kg", "Extra mass at the centre of mass (inertia unchanged)"),
+    _P("SIM_THRUST_SCALE", 1.0, 0.1, 3.0, "", "Multiplies the plant's lift constant k"),
+    _P("SIM_DRAG_SCALE", 1.0, 0.0, 10.0, "", "Multiplies the plant's drag coefficients A_x, A_y, A_z"),
+    _P("SIM_YAWDRAG_SCL", 1.0, 0.1, 10.0, "", "Multiplies the plant's rotor drag constant b"),
+    _P("SIM_INERTIA_SCL", 1.0, 0.1, 10.0, "", "Multiplies the plant's body inertia Ixx, Iyy, Izz"),
+    _P("SIM_SPEEDUP", 1.0, 0.0, 1000.0, "", "Simulation speed-up over the wall clock (0 = as fast as possible)"),
+)
+"""The simulator parameters, in the order PARAM_REQUEST_LIST reports them."""
+del _P
+
+SIM_PARAM_BY_NAME: dict[str, SimParamDef] = {d.name: d for d in SIM_PARAMS}
+
+_PLANT_PARAMS = frozenset(
+    {"SIM_PAYLOAD_KG", "SIM_THRUST_SCALE", "SIM_DRAG_SCALE", "SIM_YAWDRAG_SCL", "SIM_INERTIA_SCL"}
+)
+
+DRAWS_PER_STEP = 7
+"""Standard normals each step consumes: 1 (u turbulence) + 2 (v) + 2 (w) + 2 (random force)."""
+
+H_MIN = 10.0 * FT
+"""Lowest height used for the turbulence scales, m: MIL-F-8785C's low-altitude model starts at 10 ft."""
+V_MIN = 1.0
+"""Lowest airspeed used for the turbulence time scales, m/s (Dryden's frozen-field model needs V > 0;
+below it the turbulence is a field drifting past a hovering vehicle at 1 m/s)."""
+
+
+def validate_sim_param(name: str, value: float) -> float:
+    """The value as a float if ``name`` is a SIM_* parameter and ``value`` is acceptable, else ValueError."""
+    d = SIM_PARAM_BY_NAME.get(name)
+    if d is None:
+        close = difflib.get_close_matches(str(name), SIM_PARAM_BY_NAME, n=1)
+        hint = f"did you mean {close[0]}?" if close else f"known: {', '.join(SIM_PARAM_BY_NAME)}"
+        raise ValueError(f"unknown simulator parameter {name!r} ({hint})")
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    if not d.min <= v <= d.max:
+        unit = f" {d.unit}" if d.unit else ""
+        raise ValueError(f"{name} = {v:g} is out of range [{d.min:g}, {d.max:g}]{unit}")
+    if d.integer and v != math.floor(v):
+        raise ValueError(f"{name} must be a whole number, got {v:g}")
+    if name == "SIM_GUST_START" and -1.0 < v < 0.0:
+        raise ValueError(f"SIM_GUST_START = {v:g}: use -1 (now), 0 (none) or a sim time in seconds")
+    return v
+
+
+def wind_from_direction(speed: float, from_deg: float, vertical_deg: float = 0.0) -> np.ndarray:
+    """Wind velocity in the model frame (x N, y W, z up) of a wind blowing from ``from_deg``.
+
+    ArduPilot's SIM_Aircraft::update_wind builds the NED vector (cos d cos z, sin d cos z, sin z) * V
+    pointing where the wind comes from; the air moves the other way. A wind from North is (-V, 0, 0).
+    """
+    return np.array(_wind_tuple(speed, from_deg, vertical_deg))
+
+
+def _wind_tuple(speed: float, from_deg: float, vertical_deg: float) -> tuple[float, float, float]:
+    if speed == 0.0:
+        return _ZERO3
+    d, z = math.radians(from_deg), math.radians(vertical_deg)
+    c = speed * math.cos(z)
+    return (-c * math.cos(d), c * math.sin(d), speed * math.sin(z))
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+_GUST_EARLIEST = 1e-6  # s; SIM_GUST_START = 0 means none, so gust start times are > 0
+
+
+def one_minus_cosine(tau: float, duration: float, amplitude: float) -> float:
+    """Full 1-cosine discrete gust: (A/2)(1 - cos(2 pi tau / D)) for 0 <= tau <= D, else 0.
+
+    MIL-F-8785C 3.7.4 gives the half-wave ramp (V_m/2)(1 - cos(pi x / d_m)) to a plateau; this
+    is that ramp over d_m = D/2 followed by its mirror image, the shape of MIL-HDBK-1797's and
+    CS/FAR-25.341's discrete gust: zero at both ends, peak A at D/2.
+    """
+    if tau <= 0.0 or tau >= duration:
+        return 0.0
+    return 0.5 * amplitude * (1.0 - math.cos(2.0 * math.pi * tau / duration))
+
+
+def _one_minus_cosine_mean(t0: float, t1: float, duration: float, amplitude: float) -> float:
+    """Mean of ``one_minus_cosine`` over [t0, t1] (t1 > t0): the exact zero-order hold of the gust."""
+    a, b = max(t0, 0.0), min(t1, duration)
+    if b <= a:
+        return 0.0
+    w = 2.0 * math.pi / duration
+    integral = (b - a) - (math.sin(w * b) - math.sin(w * a)) / w
+    return 0.5 * amplitude * integral / (t1 - t0)
+
+
+def dryden_scales(h: float) -> tuple[float, float, float]:
+    """(L_u, L_w, sigma_w / sigma_u) of the Dryden model at height h above ground (m); L in m.
+
+    MIL-F-8785C 3.7.2.3 / MIL-HDBK-1797 low altitude (h < 1000 ft): L_w = h,
+    L_u = L_v = h / (0.177 + 0.000823 h)^1.2, sigma_u / sigma_w = 1 / (0.177 + 0.000823 h)^0.4
+    (h in ft). Above 2000 ft: L = 1750 ft, isotropic; in between, linear interpolation (MIL-HDBK-1797).
+    Heights below 10 ft are clamped to 10 ft, the model's lower limit.
+    """
+    h_ft = max(h / FT, 10.0) if math.isfinite(h) else 10.0
+    if h_ft <= 1000.0:
+        d = 0.177 + 0.000823 * h_ft
+        return h_ft / d**1.2 * FT, h_ft * FT, d**0.4
+    f = min((h_ft - 1000.0) / 1000.0, 1.0)
+    L = (1000.0 + f * 750.0) * FT
+    return L, L, 1.0
+
+
+def _exp_integrals(h: float) -> tuple[float, float, float]:
+    """(I0, I1, I2) with I_n = integral_0^h u^n e^{-2u} du, accurate also for tiny h."""
+    if h < 1e-3:
+        # Taylor series sum_k (-2)^k / k! h^(n+k+1) / (n+k+1); the next terms are below 1e-12 relative.
+        h2 = h * h
+        h3 = h2 * h
+        return (
+            h - h2 + (2.0 / 3.0) * h3 - h3 * h / 3.0,
+            0.5 * h2 - (2.0 / 3.0) * h3 + 0.5 * h3 * h - (4.0 / 15.0) * h3 * h2,
+            h3 / 3.0 - 0.5 * h3 * h + 0.4 * h3 * h2 - (2.0 / 9.0) * h3 * h3,
+        )
+    # Closed forms written with E = e^{-2h} - 1 (expm1) so the small differences keep their digits.
+    e = math.expm1(-2.0 * h)
+    p1 = 0.5 * h
+    p2 = 0.5 * h * h + p1
+    return -0.5 * e, -p1 - (p1 + 0.25) * e, -p2 - (p2 + 0.25) * e
+
+
+class _DrydenComponent:
+    """One Dryden turbulence component with unit variance, discretised exactly (zero-order hold).
+
+    first order (longitudinal u): H(s) ~ 1 / (1 + T s), autocorrelation e^{-tau/T};
+    second order (lateral v, vertical w): H(s) ~ (1 + sqrt(3) T s) / (1 + T s)^2, autocorrelation
+    (1 - tau / 2T) e^{-tau/T}; T = L / V. The states are scaled so their stationary covariance
+    does not depend on T, so T (height, airspeed) may change every step without a transient,
+    and the state starts stationary, so there is no warm-up.
+    """
+
+    _SQRT3 = math.sqrt(3.0)
+
+    def __init__(self, second_order: bool, n0: float, n1: float) -> None:
+        self.second_order = second_order
+        if second_order:
+            # Stationary covariance [[1/2, 1/4], [1/4, 1/4]]: Cholesky factor times two normals.
+            self.x1 = n0 / math.sqrt(2.0)
+            self.x2 = n0 * math.sqrt(2.0) / 4.0 + n1 / math.sqrt(8.0)
+        else:
+            self.x1, self.x2 = n0, 0.0
+
+    def output(self) -> float:
+        if self.second_order:
+            return self._SQRT3 * self.x1 + (1.0 - self._SQRT3) * self.x2
+        return self.x1
+
+    def advance(self, h: float, n0: float, n1: float) -> None:
+        """Advance by dt = h T with two standard normals (n1 unused by the first-order filter)."""
+        a = math.exp(-h)
+        if not self.second_order:
+            # Exact Ornstein-Uhlenbeck step: variance stays 1.
+            self.x1 = a * self.x1 + math.sqrt(-math.expm1(-2.0 * h)) * n0
+            return
+        # x1' = (-x1 + sqrt(T) w) / T, x2' = (x1 - x2) / T, y = sqrt(3) x1 + (1 - sqrt(3)) x2:
+        # transition [[a, 0], [h a, a]], noise covariance I_n integrals (Van Loan, closed form).
+        q11, q12, q22 = _exp_integrals(h)
+        l11 = math.sqrt(q11)
+        l21 = q12 / l11
+        l22 = math.sqrt(max(q22 - l21 * l21, 0.0))
+        x1, x2 = self.x1, self.x2
+        self.x1 = a * x1 + l11 * n0
+        self.x2 = a * (h * x1 + x2) + l21 * n0 + l22 * n1
+
+
+@dataclass(frozen=True)
+class EnvComponents:
+    """What the last ``Environment.step`` produced, split by cause (for logs and tests)."""
+
+    t: float
+    """Start of the held interval, s (sim time)."""
+    wind_steady: np.ndarray
+    """Steady wind, model frame, m/s."""
+    wind_gust: np.ndarray
+    """Discrete gust (mean over the interval), model frame, m/s."""
+    wind_turbulence: np.ndarray
+    """Dryden turbulence, model frame, m/s."""
+    force_push: np.ndarray
+    """SIM_SHOVE force (mean over the interval), model frame, N."""
+    force_random: np.ndarray
+    """SIM_FORCE_RND force, model frame, N."""
+    torque_twist: np.ndarray
+    """SIM_TWIST torque (mean over the interval), body axes, N m."""
+    turbulence_scales: tuple[float, float, float]
+    """(T_u, T_w, V): turbulence time scales L/V (s) and the airspeed used (m/s)."""
+
+
+@dataclass
+class _Window:
+    """A pending or running timed event [start, end) in sim time."""
+
+    start: float
+    end: float
+
+    def overlap(self, t0: float, t1: float) -> float:
+        """Fraction of [t0, t1) inside the window."""
+        return max(0.0, min(t1, self.end) - max(t0, self.start)) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class _Gust:
+    """A running discrete gust, its parameters latched when it began."""
+
+    start: float
+    duration: float
+    amplitude: float
+    from_deg: float
+
+
+class Environment:
+    """The SIM_* parameters and the disturbances they produce, stepped once per control period."""
+
+    def __init__(self, base_params: VehicleParams, rng: np.random.Generator, origin_alt_agl: float = 0.0) -> None:
+        """``base_params``: the true vehicle before plant errors; ``rng``: the only randomness source;
+        ``origin_alt_agl``: height of the model origin above the ground, m (for the turbulence scales)."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        if not math.isfinite(origin_alt_agl):
+            raise ValueError(f"origin_alt_agl must be finite, got {origin_alt_agl!r}")
+        self._base = base_params
+        self._rng = rng
+        self._origin_alt_agl = float(origin_alt_agl)
+        self._values: dict[str, float] = {d.name: float(d.default) for d in SIM_PARAMS}
+        self._now = 0.0
+        self._changes: list[tuple[str, float]] = []
+        n = rng.standard_normal(5)
+        self._turb_u = _DrydenComponent(False, n[0], 0.0)
+        self._turb_v = _DrydenComponent(True, n[1], n[2])
+        self._turb_w = _DrydenComponent(True, n[3], n[4])
+        self._force_rnd = (0.0, 0.0)  # unit-variance sample, scaled by SIM_FORCE_RND when used
+        self._force_next = 0.0  # sim time of the next resample
+        self._shove: _Window | None = None
+        self._twist: _Window | None = None
+        self._gust_start: float | None = None  # a scheduled gust not yet begun
+        self._gust: _Gust | None = None  # the running gust
+        self._plant = base_params
+        self._plant_version = 0
+        self._last: tuple | None = None  # raw parts of the last step, turned into EnvComponents on demand
+
+    # ------------------------------------------------------------------ parameters
+
+    def set_param(self, name: str, value: float) -> float:
+        """Validate and apply a SIM_* parameter; return the value applied (what PARAM_VALUE reports).
+
+        A failed set changes nothing. Triggers (``SimParamDef.trigger``) start their event when
+        set to a new value; setting one to its current value is a no-op, so a re-sent value does
+        not restart a push or a gust. SIM_GUST_START = -1 resolves to the current sim time.
+        """
+        v = validate_sim_param(name, value)
+        d = SIM_PARAM_BY_NAME[name]
+        if d.trigger and v == self._values[name]:
+            return v
+        if name == "SIM_GUST_START":
+            v = self._schedule_gust(v)
+        elif name == "SIM_SHOVE_TIME":
+            self._shove = _Window(self._now, self._now + v / 1000.0) if v > 0.0 else None
+        elif name == "SIM_TWIST_TIME":
+            self._twist = _Window(self._now, self._now + v / 1000.0) if v > 0.0 else None
+        elif name == "SIM_FORCE_TC":
+            self._force_next = min(self._force_next, self._now)  # resample now on the new time grid
+        self._values[name] = v
+        if name in _PLANT_PARAMS:
+            self._update_plant()
+        return v
+
+    def get_param(self, name: str) -> float:
+        """Current value of a SIM_* parameter (ValueError if unknown)."""
+        try:
+            return self._values[name]
+        except KeyError:
+            raise ValueError(f"unknown simulator parameter {name!r}") from None
+
+    def param_values(self) -> dict[str, float]:
+        """All SIM_* parameters, in SIM_PARAMS order."""
+        return dict(self._values)
+
+    def drain_param_changes(self) -> list[tuple[str, float]]:
+        """Parameters the environment changed by itself since the last call (a trigger put back to
+        its default when its push, twist or gust ended), for the server to report as PARAM_VALUE."""
+        changes, self._changes = self._changes, []
+        return changes
+
+    def _schedule_gust(self, v: float) -> float:
+        # 0 means "no gust", so a gust "now" at t = 0 starts 1 us later.
+        start = max(self._now, _GUST_EARLIEST) if v == -1.0 else v
+        if v > 0.0 and start < self._now - 1e-9:
+            raise ValueError(
+                f"SIM_GUST_START = {v:g} s is in the past (sim time is {self._now:.3f} s); use -1 for now"
+            )
+        self._gust = None  # a new schedule (or 0) replaces any pending or running gust
+        self._gust_start = start if v != 0.0 else None
+        return start if v != 0.0 else 0.0
+
+    # ------------------------------------------------------------------ plant
+
+    def _update_plant(self) -> None:
+        b, v = self._base, self._values
+        inertia = v["SIM_INERTIA_SCL"]
+        drag = v["SIM_DRAG_SCALE"]
+        # The payload is a point mass at the centre of mass: it adds mass, not inertia.
+        plant = b.replace(
+            m=b.m + v["SIM_PAYLOAD_KG"],
+            k=b.k * v["SIM_THRUST_SCALE"],
+            b=b.b * v["SIM_YAWDRAG_SCL"],
+            Ax=b.Ax * drag,
+            Ay=b.Ay * drag,
+            Az=b.Az * drag,
+            Ixx=b.Ixx * inertia,
+            Iyy=b.Iyy * inertia,
+            Izz=b.Izz * inertia,
+        )
+        if plant != self._plant:
+            self._plant = plant
+            self._plant_version += 1
+
+    def plant_params(self) -> VehicleParams:
+        """The vehicle the model integrates: base params with payload and coefficient errors applied."""
+        return self._plant
+
+    @property
+    def plant_params_version(self) -> int:
+        """Increments whenever ``plant_params()`` changes."""
+        return self._plant_version
+
+    @property
+    def now(self) -> float:
+        """Sim time the next step starts at (the end of the last step), s."""
+        return self._now
+
+    @property
+    def last_components(self) -> EnvComponents | None:
+        """The parts of the last step's environment, or None before the first step."""
+        if self._last is None:
+            return None
+        t, steady, gust, turb, push, rnd, twist, scales = self._last
+        arr = np.array
+        return EnvComponents(t, arr(steady), arr(gust), arr(turb), arr(push), arr(rnd), arr(twist), scales)
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self, t: float, dt: float, xi: np.ndarray, xi_dot: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """The environment (E_* layout) to hold over sim time [t, t + dt).
+
+        ``xi``, ``xi_dot``: position and velocity (model frame) at t; ``R``: body-to-inertial
+        rotation at t (unused by the present disturbances, which act in the inertial frame
+        or in body axes directly). Timed events (push, twist, gust) enter as their mean over the
+        interval, so their impulse is exact whatever the step and wherever they start.
+        """
+        if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"step needs finite t and dt > 0, got t={t!r}, dt={dt!r}")
+        v = self._values
+        t1 = t + dt
+        self._now = t
+        noise = self._rng.standard_normal(DRAWS_PER_STEP).tolist()
+
+        steady = _wind_tuple(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"], v["SIM_WIND_DIR_Z"])
+        gust = self._gust_wind(t, t1)
+        mean = (steady[0] + gust[0], steady[1] + gust[1], steady[2] + gust[2])
+        turb, scales = self._turbulence(dt, xi, xi_dot, mean, noise)
+
+        plant = self._plant
+        push = _ZERO3
+        if self._shove is not None:
+            # NED acceleration -> model frame (x, -y, -z), force = m a.
+            f = plant.m * self._shove.overlap(t, t1)
+            push = (f * v["SIM_SHOVE_X"], -f * v["SIM_SHOVE_Y"], -f * v["SIM_SHOVE_Z"])
+            if t1 >= self._shove.end - 1e-12:
+                self._shove = None
+                self._end_trigger("SIM_SHOVE_TIME")
+        twist = _ZERO3
+        if self._twist is not None:
+            # FRD angular acceleration -> body (x, -y, -z), torque = I alpha.
+            f = self._twist.overlap(t, t1)
+            twist = (
+                f * plant.Ixx * v["SIM_TWIST_X"], -f * plant.Iyy * v["SIM_TWIST_Y"], -f * plant.Izz * v["SIM_TWIST_Z"]
+            )
+            if t1 >= self._twist.end - 1e-12:
+                self._twist = None
+                self._end_trigger("SIM_TWIST_TIME")
+
+        if t >= self._force_next - 1e-9:
+            tc = v["SIM_FORCE_TC"]
+            self._force_rnd = (noise[5], noise[6])
+            self._force_next = (math.floor(t / tc + 1e-9) + 1.0) * tc
+        sigma_f = v["SIM_FORCE_RND"]
+        rnd = (sigma_f * self._force_rnd[0], sigma_f * self._force_rnd[1], 0.0)
+
+        mask, mul = int(v["SIM_ENGINE_FAIL"]), v["SIM_ENGINE_MUL"]
+        env = np.array(
+            [
+                mean[0] + turb[0], mean[1] + turb[1], mean[2] + turb[2],
+                push[0] + rnd[0], push[1] + rnd[1], push[2] + rnd[2],
+                twist[0], twist[1], twist[2],
+                mul if mask & 1 else 1.0, mul if mask & 2 else 1.0, mul if mask & 4 else 1.0, mul if mask & 8 else 1.0,
+            ]
+        )
+        self._last = (t, steady, gust, turb, push, rnd, twist, scales)
+        self._now = t1
+        return env
+
+    def _end_trigger(self, name: str) -> None:
+        default = SIM_PARAM_BY_NAME[name].default
+        if self._values[name] != default:
+            self._values[name] = default
+            self._changes.append((name, default))
+
+    def _gust_wind(self, t0: float, t1: float) -> tuple[float, float, float]:
+        if self._gust is None:
+            if self._gust_start is None or t1 <= self._gust_start:
+                return _ZERO3
+            # Speed, direction and duration are those in effect when the gust begins.
+            v = self._values
+            self._gust = _Gust(self._gust_start, v["SIM_GUST_DUR"], v["SIM_GUST_SPD"], v["SIM_GUST_DIR"])
+            self._gust_start = None
+        g = self._gust
+        speed = _one_minus_cosine_mean(t0 - g.start, t1 - g.start, g.duration, g.amplitude)
+        if t1 >= g.start + g.duration - 1e-12:
+            self._gust = None
+            self._end_trigger("SIM_GUST_START")
+        return _wind_tuple(speed, g.from_deg, 0.0)
+
+    def _turbulence(self, dt, xi, xi_dot, mean, noise) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Dryden turbulence (model frame) held over the step, then the filters advanced by dt.
+
+        Axes per MIL-F-8785C low altitude: u along the horizontal mean wind (here the direction
+        SIM_WIND_DIR blows toward, even at zero speed, so a wind-speed ramp does not rotate the
+        field), v horizontal across it, w vertical. Time scales T = L / V, V the airspeed
+        relative to the mean wind (clamped to V_MIN), L from the height above ground.
+        """
+        L_u, L_w, ratio = dryden_scales(float(xi[2]) + self._origin_alt_agl)
+        rx, ry, rz = float(xi_dot[0]) - mean[0], float(xi_dot[1]) - mean[1], float(xi_dot[2]) - mean[2]
+        V = math.sqrt(rx * rx + ry * ry + rz * rz)
+        V = V if V > V_MIN and math.isfinite(V) else V_MIN
+        T_u, T_w = L_u / V, L_w / V
+        sigma_u = self._values["SIM_WIND_TURB"]
+        sigma_w = sigma_u * ratio
+        u, lat, w = self._turb_u.output(), self._turb_v.output(), self._turb_w.output()
+        d = math.radians(self._values["SIM_WIND_DIR"])
+        # Unit vector the wind blows toward, model frame (x N, y W); the lateral axis 90 deg left of it.
+        ex, ey = -math.cos(d), math.sin(d)
+        turbulence = (sigma_u * (u * ex - lat * ey), sigma_u * (u * ey + lat * ex), sigma_w * w)
+        self._turb_u.advance(dt / T_u, noise[0], 0.0)
+        self._turb_v.advance(dt / T_u, noise[1], noise[2])  # L_v = L_u (MIL-F-8785C)
+        self._turb_w.advance(dt / T_w, noise[3], noise[4])
+        return turbulence, (T_u, T_w, V)

@@ -1,0 +1,252 @@
+"""MAVLink on the simulator link (interfaces A): the SITL's datagrams out, the autopilot's messages in.
+
+Pure encoding and decoding, no sockets. Message definitions (payload layout,
+CRC extra, ids) come from pymavlink's generated MAVLink 2 ``common`` dialect.
+The per-period datagram is framed here directly from those definitions rather
+than through ``MAVLink_message.pack``: the hot loop runs at 250 Hz and
+pymavlink's generic path costs ~13 us for the three state messages (a new
+header object, a Python zero-stripping loop and a CRC object per message)
+against ~4 us for the same bytes framed below. ``tests/test_sitl_server.py``
+checks that the bytes are identical to pymavlink's. Likewise a datagram that is
+exactly one unsigned HIL_ACTUATOR_CONTROLS frame is decoded on a fast path;
+anything else goes through pymavlink's parser.
+
+Field frames and units are MAVLink's (NED, FRD, SI); converting from the
+model frame is the caller's job (``sitl.frames``).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence, Union
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.frames import GeoOrigin
+
+SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
+"""The SITL's component id on the simulator link (25)."""
+HIL_FLAG_LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+"""HIL_ACTUATOR_CONTROLS.flags bit the autopilot sets in lockstep (1)."""
+ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+"""HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle (128)."""
+IMU_FIELDS_UPDATED = 0x3F
+"""HIGHRES_IMU.fields_updated: accelerometer and gyroscope x, y, z."""
+PARAM_ID_LEN = 16
+
+_HEADER = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after the magic byte 0xFD
+_MAGIC = b"\xfd"
+
+if mavlink.mcrf4xx is not None:  # pymavlink's own choice: fastcrc's X.25 CRC when installed
+    _crc16 = mavlink.mcrf4xx
+else:  # pragma: no cover - pure-Python fallback
+
+    def _crc16(data: bytes, initial: int = 0xFFFF) -> int:
+        crc = mavlink.x25crc()
+        crc.crc = initial
+        crc.accumulate(data)
+        return crc.crc
+
+
+class _Framer:
+    """MAVLink 2 framing (unsigned) of one message type, from its pymavlink definition."""
+
+    __slots__ = ("_payload", "_extra", "_lo", "_hi")
+
+    def __init__(self, cls: type[mavlink.MAVLink_message]):
+        self._payload = cls.unpacker
+        self._extra = bytes((cls.crc_extra,))
+        self._lo = cls.id & 0xFFFF
+        self._hi = cls.id >> 16
+
+    def frame(self, seq: int, sysid: int, compid: int, *wire_fields) -> bytes:
+        """One frame; wire_fields in the definition's wire order (``ordered_fieldnames``)."""
+        payload = self._payload.pack(*wire_fields).rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncation, >= 1 byte
+        body = _HEADER.pack(len(payload), 0, 0, seq, sysid, compid, self._lo, self._hi) + payload
+        # The CRC covers everything after the magic byte, then the message's CRC extra.
+        return _MAGIC + body + _crc16(self._extra, _crc16(body)).to_bytes(2, "little")
+
+
+_IMU = _Framer(mavlink.MAVLink_highres_imu_message)
+_ATTITUDE = _Framer(mavlink.MAVLink_attitude_message)
+_LOCAL_POS = _Framer(mavlink.MAVLink_local_position_ned_message)
+_HEARTBEAT = _Framer(mavlink.MAVLink_heartbeat_message)
+_ORIGIN = _Framer(mavlink.MAVLink_gps_global_origin_message)
+_PARAM_VALUE = _Framer(mavlink.MAVLink_param_value_message)
+
+
+class LinkEncoder:
+    """Frames the SITL's messages with its identity (sysid N+1, compid 25) and one sequence counter."""
+
+    def __init__(self, system_id: int, component_id: int = SITL_COMPONENT_ID):
+        if not (1 <= system_id <= 255 and 0 <= component_id <= 255):
+            raise ValueError(
+                f"MAVLink system id must be 1..255 and component id 0..255, got {system_id}, {component_id}"
+            )
+        self.system_id = system_id
+        self.component_id = component_id
+        self.seq = 0
+
+    def _next(self) -> int:
+        s = self.seq
+        self.seq = (s + 1) & 0xFF
+        return s
+
+    def state(self, time_usec: int, v: Sequence[float]) -> bytes:
+        """The per-period datagram: HIGHRES_IMU, ATTITUDE, LOCAL_POSITION_NED (interfaces A).
+
+        v holds 15 floats in MAVLink frames: specific force FRD (m/s^2), body rates FRD (rad/s),
+        roll, pitch, yaw (rad), position NED (m), velocity NED (m/s).
+        """
+        ax, ay, az, p, q, r, roll, pitch, yaw, x, y, z, vx, vy, vz = v
+        sysid, compid = self.system_id, self.component_id
+        ms = (time_usec // 1000) & 0xFFFFFFFF
+        return (
+            _IMU.frame(self._next(), sysid, compid, time_usec, ax, ay, az, p, q, r,
+                       0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, IMU_FIELDS_UPDATED, 0)
+            + _ATTITUDE.frame(self._next(), sysid, compid, ms, roll, pitch, yaw, p, q, r)
+            + _LOCAL_POS.frame(self._next(), sysid, compid, ms, x, y, z, vx, vy, vz)
+        )  # fmt: skip
+
+    def heartbeat_origin(self, time_usec: int, origin: GeoOrigin) -> bytes:
+        """HEARTBEAT (generic type, no autopilot, active) and GPS_GLOBAL_ORIGIN = the home position."""
+        hb = _HEARTBEAT.frame(
+            self._next(), self.system_id, self.component_id,
+            0, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, mavlink.MAV_STATE_ACTIVE, 3,
+        )  # fmt: skip
+        org = _ORIGIN.frame(
+            self._next(), self.system_id, self.component_id,
+            round(origin.lat * 1e7), round(origin.lon * 1e7), round(origin.alt * 1000.0), time_usec,
+        )  # fmt: skip
+        return hb + org
+
+    def param_value(self, name: str, value: float, count: int, index: int) -> bytes:
+        """PARAM_VALUE of a REAL32 parameter."""
+        pid = name.encode("ascii")[:PARAM_ID_LEN]
+        return _PARAM_VALUE.frame(
+            self._next(), self.system_id, self.component_id,
+            float(value), count, index, pid, mavlink.MAV_PARAM_TYPE_REAL32,
+        )  # fmt: skip
+
+
+# What the autopilot sends that the SITL acts on.
+
+
+class ActuatorControls(NamedTuple):
+    """HIL_ACTUATOR_CONTROLS: the autopilot's answer to the state stamped time_usec."""
+
+    time_usec: int
+    """time_usec of the HIGHRES_IMU it answers."""
+    controls: tuple[float, float, float, float]
+    """Rotor 1..4 speed commands w_i / w_max (0..1 when valid; not checked here)."""
+    mode: int
+    """MAV_MODE_FLAG bits (128 = armed)."""
+    flags: int
+    """HIL_ACTUATOR_CONTROLS_FLAGS (1 = lockstep)."""
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    """PARAM_SET (the value as sent; a REAL32 is expected)."""
+
+    target_system: int
+    target_component: int
+    name: str
+    value: float
+    param_type: int
+
+
+@dataclass(frozen=True)
+class ParamRequestRead:
+    """PARAM_REQUEST_READ: by index when index >= 0, else by name."""
+
+    target_system: int
+    target_component: int
+    name: str
+    index: int
+
+
+@dataclass(frozen=True)
+class ParamRequestList:
+    """PARAM_REQUEST_LIST."""
+
+    target_system: int
+    target_component: int
+
+
+Incoming = Union[ActuatorControls, ParamSet, ParamRequestRead, ParamRequestList]
+
+_HIL = mavlink.MAVLink_hil_actuator_controls_message
+_HIL_ID_BYTES = _HIL.id.to_bytes(3, "little")
+_HIL_UNPACK = _HIL.unpacker
+_HIL_SIZE = _HIL.unpacker.size
+_HIL_EXTRA = bytes((_HIL.crc_extra,))
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, str):
+        raw = raw.encode("latin-1", errors="replace")
+    return raw.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+
+class LinkDecoder:
+    """Decodes the autopilot's datagrams; counts what it drops instead of raising.
+
+    Each datagram is parsed on its own (UDP keeps message boundaries), so a
+    truncated or corrupt datagram cannot desynchronise the next one.
+    """
+
+    def __init__(self) -> None:
+        self.malformed = 0
+        """Datagrams, or parts of them, dropped as not valid MAVLink (bad prefix, CRC, length, truncated)."""
+        self.ignored = 0
+        """Valid messages the SITL has no use for (HEARTBEAT, other ids, ...)."""
+
+    def decode(self, data: bytes) -> list[Incoming]:
+        """The messages of one datagram that the SITL acts on, in order."""
+        n = len(data)
+        # Fast path: one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame, the datagram of every period.
+        # (magic, no incompat flags = unsigned, length consistent, message id 93).
+        if n >= 12 and data[0] == 253 and data[2] == 0 and data[1] + 12 == n and data[7:10] == _HIL_ID_BYTES:
+            if _crc16(_HIL_EXTRA, _crc16(data[1 : n - 2])) != data[n - 2] | (data[n - 1] << 8):
+                self.malformed += 1
+                return []
+            payload = data[10 : n - 2]
+            if len(payload) < _HIL_SIZE:
+                payload += bytes(_HIL_SIZE - len(payload))  # MAVLink 2 truncated trailing zeros
+            t = _HIL_UNPACK.unpack(payload[:_HIL_SIZE])
+            return [ActuatorControls(t[0], t[2:6], t[18], t[1])]
+        return self._decode_general(data)
+
+    def _decode_general(self, data: bytes) -> list[Incoming]:
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True  # bad bytes come back as MAVLink_bad_data instead of an exception
+        out: list[Incoming] = []
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - any parser failure on foreign bytes is a malformed datagram
+            self.malformed += 1
+            return out
+        for m in msgs:
+            kind = m.get_type()
+            try:
+                if kind == "BAD_DATA":
+                    self.malformed += 1
+                elif kind == "HIL_ACTUATOR_CONTROLS":
+                    out.append(ActuatorControls(int(m.time_usec), tuple(m.controls[0:4]), int(m.mode), int(m.flags)))
+                elif kind == "PARAM_SET":
+                    out.append(ParamSet(m.target_system, m.target_component, _param_name(m.param_id),
+                                        float(m.param_value), m.param_type))  # fmt: skip
+                elif kind == "PARAM_REQUEST_READ":
+                    out.append(ParamRequestRead(m.target_system, m.target_component, _param_name(m.param_id),
+                                                int(m.param_index)))  # fmt: skip
+                elif kind == "PARAM_REQUEST_LIST":
+                    out.append(ParamRequestList(m.target_system, m.target_component))
+                else:
+                    self.ignored += 1
+            except Exception:  # noqa: BLE001 - a message whose fields cannot be read is dropped
+                self.malformed += 1
+        if parser.buf_len() > 0:  # a frame cut short at the end of the datagram
+            self.malformed += 1
+        return out

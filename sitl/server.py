@@ -1,0 +1,568 @@
+"""The simulator process's loop (interfaces A): receive the rotor commands, step the plant, send the state.
+
+Lockstep: simulated time advances by one control period only when the
+HIL_ACTUATOR_CONTROLS answering the last state sent arrives; anything else
+(stale answers, parameter traffic, garbage) leaves the vehicle frozen. So the
+flight depends only on the sequence of messages, never on the wall clock, and
+is the same at any speed-up. The wall clock is used only to pace (``speedup``)
+and to re-send the state while the autopilot is silent.
+
+One ``SimServer`` owns the UDP socket, the ``QuadModel``, the ``Environment``
+(SIM_* parameters, disturbances) and the optional ``ScenarioRunner``.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+from numba import njit
+
+from sitl import dynamics as dyn
+from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
+from sitl.equations import euler_from_rotation, rotation_matrix, w_eta
+from sitl.frames import DEFAULT_HOME, GeoOrigin
+from sitl.link import (
+    SITL_COMPONENT_ID,
+    ActuatorControls,
+    LinkDecoder,
+    LinkEncoder,
+    ParamRequestList,
+    ParamRequestRead,
+    ParamSet,
+)
+from sitl.model import NonFiniteStateError, QuadModel, SingularAttitudeError
+from sitl.params import Formulation, ModelOptions, VehicleParams
+from sitl.scenario import Scenario, ScenarioRunner
+
+BASE_PORT = 4560
+"""The SITL of instance N listens on 127.0.0.1:(BASE_PORT + N) (CONVENTIONS.md)."""
+RESEND_INTERVAL_S = 0.5
+"""Wall-clock seconds without an answer after which the last state (and a heartbeat) is re-sent."""
+WARNING_BUDGET = 20
+"""Lines printed about rejected input before the rest is only counted (bad input must not flood stderr)."""
+PACING_SLACK_S = 0.25
+"""A paced run more than this far behind its wall-clock schedule starts a new schedule instead of catching up."""
+
+_FORMULATION_CODE = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
+
+# Layout of the observation vector filled by _observe: the 15 floats LinkEncoder.state takes, in
+# MAVLink frames, then the paper's Euler angles (for the ground-truth log).
+OBS_LINK = 15
+OBS_ETA = 15
+OBS_SIZE = 18
+
+
+@njit(cache=True, error_model="numpy")
+def _wrap_pi(a):
+    """Angle wrapped to (-pi, pi] (as sitl.frames.wrap_pi)."""
+    a = np.fmod(a + math.pi, 2.0 * math.pi)  # numba has no math.fmod; np.fmod is the same C fmod
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@njit(cache=True, error_model="numpy")
+def _observe(x, xdot, form, g, out, R):
+    """What the link reports about state x (derivative xdot): fills out (OBS_* layout) and R.
+
+    Frames per CONVENTIONS.md: NED = (x, -y, -z) of the model frame, FRD = (x, -y, -z) of the
+    body axes, (roll, pitch, yaw) = (phi, -theta, -psi). The accelerometer reads the specific
+    force R^T (xi_ddot + g e_z), body axes: (0, 0, g) at rest, (0, 0, -g) in FRD.
+    """
+    if form == 0:
+        qw, qx, qy, qz = x[dyn.QQ], x[dyn.QQ + 1], x[dyn.QQ + 2], x[dyn.QQ + 3]
+        R[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+        R[0, 1] = 2.0 * (qx * qy - qw * qz)
+        R[0, 2] = 2.0 * (qx * qz + qw * qy)
+        R[1, 0] = 2.0 * (qx * qy + qw * qz)
+        R[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+        R[1, 2] = 2.0 * (qy * qz - qw * qx)
+        R[2, 0] = 2.0 * (qx * qz - qw * qy)
+        R[2, 1] = 2.0 * (qy * qz + qw * qx)
+        R[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+        phi, theta, psi = euler_from_rotation(R)
+        p, q, r = x[dyn.QNU], x[dyn.QNU + 1], x[dyn.QNU + 2]
+    else:
+        phi, theta, psi = x[dyn.EETA], x[dyn.EETA + 1], x[dyn.EETA + 2]
+        R[:, :] = rotation_matrix(phi, theta, psi)  # Eq. 3
+        if form == 1:
+            p, q, r = x[dyn.ERATE], x[dyn.ERATE + 1], x[dyn.ERATE + 2]
+        else:
+            nu = w_eta(phi, theta) @ x[dyn.ERATE : dyn.ERATE + 3]  # Eq. 4: the state holds eta_dot
+            p, q, r = nu[0], nu[1], nu[2]
+    a0, a1, a2 = xdot[3], xdot[4], xdot[5] + g
+    out[0] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
+    out[1] = -(R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2)
+    out[2] = -(R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2)
+    out[3] = p
+    out[4] = -q
+    out[5] = -r
+    out[6] = phi
+    out[7] = -theta
+    out[8] = _wrap_pi(-psi)
+    out[9] = x[0]
+    out[10] = -x[1]
+    out[11] = -x[2]
+    out[12] = x[3]
+    out[13] = -x[4]
+    out[14] = -x[5]
+    out[15] = phi
+    out[16] = theta
+    out[17] = psi
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """How one simulator process runs."""
+
+    instance: int = 0
+    """Instance N: vehicle N+1 (MAVLink system id N+1), port BASE_PORT + N."""
+    rate: int = 250
+    """Control (lockstep) rate, Hz; the period must be a whole number of microseconds."""
+    physics_rate: int = 1000
+    """Physics (RK4) rate, Hz; an integer multiple of ``rate``."""
+    speedup: float = 1.0
+    """Initial SIM_SPEEDUP: sim seconds per wall second; 0 = as fast as the two processes can."""
+    home: GeoOrigin = DEFAULT_HOME
+    """Geodetic origin of the local NED frame (GPS_GLOBAL_ORIGIN)."""
+    heading_deg: float = 0.0
+    """Initial heading of the vehicle, degrees clockwise from North."""
+    formulation: Formulation = Formulation.QUATERNION
+    """Equations of motion the plant integrates."""
+    seed: int = 0
+    """Root of every random draw (numpy SeedSequence)."""
+    port: int | None = None
+    """UDP port to bind; None = BASE_PORT + instance."""
+    host: str = "127.0.0.1"
+    """Address to bind (the simulator link is loopback only)."""
+    scenario: Scenario | None = None
+    """Timed events to apply, if any."""
+    log_path: Path | None = None
+    """Ground-truth log written on exit (.csv or .npz), if any."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.instance, int) and 0 <= self.instance <= 254):
+            raise ValueError(f"instance must be an integer 0..254 (system id = instance + 1), got {self.instance!r}")
+        if not (isinstance(self.rate, int) and self.rate > 0 and 1_000_000 % self.rate == 0):
+            raise ValueError(
+                f"rate must be a positive integer number of Hz dividing 1000000 (a whole-microsecond period), "
+                f"got {self.rate!r}"
+            )
+        if not (isinstance(self.physics_rate, int) and self.physics_rate > 0 and self.physics_rate % self.rate == 0):
+            raise ValueError(
+                f"physics rate {self.physics_rate!r} Hz must be an integer multiple of the control rate {self.rate} Hz"
+            )
+        validate_sim_param("SIM_SPEEDUP", self.speedup)
+        if not math.isfinite(self.heading_deg):
+            raise ValueError(f"heading must be finite, got {self.heading_deg!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (1 <= self.bind_port <= 65535):
+            raise ValueError(f"port must be 1..65535, got {self.bind_port}")
+        if self.log_path is not None and Path(self.log_path).suffix.lower() not in (".csv", ".npz"):
+            raise ValueError(f"the log file must end in .csv or .npz, got {str(self.log_path)!r}")
+
+    @property
+    def bind_port(self) -> int:
+        return self.port if self.port is not None else BASE_PORT + self.instance
+
+    @property
+    def system_id(self) -> int:
+        return self.instance + 1
+
+    @property
+    def period_us(self) -> int:
+        return 1_000_000 // self.rate
+
+    @property
+    def substeps(self) -> int:
+        return self.physics_rate // self.rate
+
+
+@dataclass
+class Counters:
+    """What happened on the link; printed as one line on exit."""
+
+    steps: int = 0
+    datagrams: int = 0
+    malformed: int = 0
+    stale: int = 0
+    clipped: int = 0
+    resends: int = 0
+    reconnects: int = 0
+    param_sets: int = 0
+    param_rejected: int = 0
+    ignored: int = 0
+    send_errors: int = 0
+
+    def summary(self) -> str:
+        return ", ".join(f"{f.name} {getattr(self, f.name)}" for f in fields(self))
+
+
+class _TruthLog:
+    """Ground truth at every control period: t, xi, eta, xi_dot, w (model frame), grown in place."""
+
+    COLUMNS = ("t", "x", "y", "z", "phi", "theta", "psi", "vx", "vy", "vz", "w1", "w2", "w3", "w4")
+
+    def __init__(self) -> None:
+        self._rows = np.empty((4096, len(self.COLUMNS)))
+        self._n = 0
+
+    def append(self, t: float, x: np.ndarray, obs: np.ndarray, w: np.ndarray) -> None:
+        if self._n == self._rows.shape[0]:
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        row = self._rows[self._n]
+        row[0] = t
+        row[1:4] = x[0:3]
+        row[4:7] = obs[OBS_ETA : OBS_ETA + 3]
+        row[7:10] = x[3:6]
+        row[10:14] = w
+        self._n += 1
+
+    def write(self, path: Path) -> None:
+        data = self._rows[: self._n]
+        if path.suffix.lower() == ".npz":
+            np.savez(path, t=data[:, 0], xi=data[:, 1:4], eta=data[:, 4:7], xi_dot=data[:, 7:10], w=data[:, 10:14])
+        else:
+            np.savetxt(path, data, delimiter=",", header=",".join(self.COLUMNS), comments="", fmt="%.17g")
+
+
+class StopRequested(Exception):
+    """Raised by the signal handler to leave a blocking call at once."""
+
+
+class SimServer:
+    """The lockstep simulator of one vehicle on its UDP port."""
+
+    def __init__(self, config: ServerConfig, params: VehicleParams | None = None, err: TextIO | None = None):
+        self.config = config
+        self.err = err if err is not None else sys.stderr
+        self.counters = Counters()
+        base = params or VehicleParams()
+        # One root of randomness; children in a fixed order: [environment].
+        (env_seq,) = np.random.SeedSequence(config.seed).spawn(1)
+        self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)))
+        self.environment.set_param("SIM_SPEEDUP", config.speedup)
+        options = ModelOptions(formulation=config.formulation, ground=True)
+        dt = 1.0 / config.physics_rate
+        # Compile the stepping kernels now, not on the autopilot's first answer (seconds on a busy machine).
+        QuadModel(self.environment.plant_params(), options, dt).step(np.zeros(4), 1)
+        self.model = QuadModel(self.environment.plant_params(), options, dt)
+        # At rest on the ground at home, rotors stopped (a vehicle starts disarmed); heading = -psi (CONVENTIONS.md).
+        self.model.reset(eta=(0.0, 0.0, -math.radians(config.heading_deg)), w=np.zeros(4))
+        self._plant_version = self.environment.plant_params_version
+        self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None
+        self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID)
+        self.decoder = LinkDecoder()
+        self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
+        self._log = _TruthLog() if config.log_path is not None else None
+
+        self._form = _FORMULATION_CODE[config.formulation]
+        self._period_us = config.period_us
+        self._period_s = config.period_us / 1e6
+        self._substeps = config.substeps
+        self._steps_per_second = config.rate
+        self._w_max = self.model.params.w_max
+        self._w_cmd = np.zeros(4)
+        self._obs = np.zeros(OBS_SIZE)
+        self._R = np.eye(3)
+        self._steps = 0
+        self._time_usec = 0
+        self._peer: tuple[str, int] | None = None
+        self._state_datagram = b""
+        self._last_send_wall = 0.0
+        self._stopping = False
+        self._serving = False
+        self._warnings_left = WARNING_BUDGET
+        self._set_speedup(config.speedup)
+        self._refresh_state()
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((config.host, config.bind_port))
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(
+                f"cannot bind UDP {config.host}:{config.bind_port} ({exc.strerror or exc}); "
+                f"is another quad-sitl --instance {config.instance} running?"
+            ) from exc
+
+    # ------------------------------------------------------------------ reporting
+
+    @property
+    def time_usec(self) -> int:
+        """Simulated time of the current state, microseconds (step_count * period)."""
+        return self._time_usec
+
+    def describe(self) -> str:
+        c = self.config
+        h = c.home
+        return (
+            f"quad-sitl: instance {c.instance} (sysid {c.system_id}), UDP {c.host}:{c.bind_port}, "
+            f"rate {c.rate} Hz (physics {c.physics_rate} Hz, {c.substeps} RK4 steps, {c.formulation.value}), "
+            f"speedup {self._speedup:g}, home {h.lat:.7f},{h.lon:.7f},{h.alt:g} heading {c.heading_deg:g}, "
+            f"seed {c.seed}"
+        )
+
+    def _say(self, text: str) -> None:
+        print(f"quad-sitl: {text}", file=self.err, flush=True)
+
+    def _warn(self, text: str) -> None:
+        if self._warnings_left > 0:
+            self._warnings_left -= 1
+            self._say(text + ("" if self._warnings_left else " (further warnings are only counted)"))
+
+    # ------------------------------------------------------------------ running
+
+    def request_stop(self) -> None:
+        """Leave the loop at the next opportunity (safe from a signal handler or another thread)."""
+        self._stopping = True
+
+    def run(self) -> int:
+        """Serve until stopped. Returns the exit code: 0 when stopped, 1 when the simulation failed."""
+        code = 0
+        self._serving = True
+        try:
+            self._loop()
+        except StopRequested:
+            pass
+        except (NonFiniteStateError, SingularAttitudeError) as exc:
+            self._say(f"simulation stopped: {exc}")
+            code = 1
+        finally:
+            self._stopping = True
+            self.close()
+        return code
+
+    def close(self) -> None:
+        """Close the socket, write the log, print the counters (once)."""
+        if self.sock.fileno() < 0:
+            return
+        self.sock.close()
+        if self._log is not None and self.config.log_path is not None:
+            try:
+                self._log.write(Path(self.config.log_path))
+            except OSError as exc:
+                self._say(f"cannot write the log {self.config.log_path}: {exc}")
+        self.counters.malformed = self.decoder.malformed
+        self.counters.ignored += self.decoder.ignored
+        self._say(f"stopped at t = {self._time_usec / 1e6:.3f} s sim; {self.counters.summary()}")
+
+    def _loop(self) -> None:
+        sock = self.sock
+        recv = sock.recvfrom
+        clock = time.perf_counter
+        while not self._stopping:
+            if self._peer is None:
+                timeout = RESEND_INTERVAL_S  # nobody to talk to yet: wait, send nothing
+            else:
+                timeout = self._last_send_wall + RESEND_INTERVAL_S - clock()
+                if timeout <= 0.0:
+                    self.counters.resends += 1
+                    self._send_state(heartbeat=True)
+                    self._restart_pacing()  # the autopilot was away: no catching up afterwards
+                    continue
+            sock.settimeout(timeout)
+            try:
+                data, addr = recv(65535)
+            except TimeoutError:
+                continue
+            except OSError:  # e.g. ICMP port unreachable from an earlier send to a vanished autopilot
+                continue
+            self._handle(data, addr)
+
+    def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.counters.datagrams += 1
+        if addr != self._peer:
+            if self._peer is not None:
+                self.counters.reconnects += 1
+            self._peer = addr
+            self._send_state(heartbeat=True)  # a new autopilot: give it the current state at once
+            self._restart_pacing()
+        for msg in self.decoder.decode(data):
+            if type(msg) is ActuatorControls:
+                self._on_controls(msg)
+            elif type(msg) is ParamSet:
+                self._on_param_set(msg)
+            elif type(msg) is ParamRequestRead:
+                self._on_param_read(msg)
+            elif type(msg) is ParamRequestList:
+                self._on_param_list(msg)
+
+    # ------------------------------------------------------------------ lockstep
+
+    def _on_controls(self, msg: ActuatorControls) -> None:
+        if msg.time_usec != self._time_usec:
+            self.counters.stale += 1  # a duplicate, or an answer to an older state
+            return
+        c1, c2, c3, c4 = msg.controls
+        if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
+            self.counters.clipped += 1
+            c1, c2, c3, c4 = (_sanitize(c) for c in msg.controls)
+        w, w_max = self._w_cmd, self._w_max
+        w[0] = c1 * w_max
+        w[1] = c2 * w_max
+        w[2] = c3 * w_max
+        w[3] = c4 * w_max
+        self._advance(w)
+
+    def _advance(self, w: np.ndarray) -> None:
+        """One control period with rotor speed commands w (rad/s), then the new state out."""
+        env, model = self.environment, self.model
+        t = self._time_usec / 1e6
+        if self.runner is not None and not self.runner.done:
+            self._apply_scenario(t)
+        model.env = env.step(t, self._period_s, model.x[0:3], model.x[3:6], self._R)
+        if env.plant_params_version != self._plant_version:
+            self._plant_version = env.plant_params_version
+            model.params = env.plant_params()
+            self._w_max = model.params.w_max
+        model.step(w, self._substeps)
+        self._steps += 1
+        self.counters.steps = self._steps
+        self._time_usec = self._steps * self._period_us
+        self._refresh_state()
+        changes = env.drain_param_changes()
+        if changes:
+            for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
+                self._send_param(name, value)
+        if self._speedup > 0.0:
+            self._pace()
+        self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
+
+    def _apply_scenario(self, t: float) -> None:
+        before = self.environment.param_values()
+        try:
+            applied = self.runner.apply(t, self.environment)
+        except ValueError as exc:  # validated on load; a value the environment still refuses is skipped
+            self._warn(f"t = {t:.3f} s: scenario event not applied: {exc}")
+            applied = []
+        if applied:
+            for text in applied:
+                self._say(f"scenario: {text}")
+            for name, value in self.environment.param_values().items():
+                if before[name] != value:  # keep the autopilot's copy of the SIM_* table in step
+                    self._send_param(name, value)
+        self._sync_speedup()  # a ramp may move SIM_SPEEDUP without an event
+
+    def _refresh_state(self) -> None:
+        """Observe the model and frame the state datagram (and the log row) for the current time."""
+        model = self.model
+        # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
+        _observe(model.x, model.derivative(), self._form, model.params.g, self._obs, self._R)
+        self._state_datagram = self.encoder.state(self._time_usec, self._obs[:OBS_LINK].tolist())
+        if self._log is not None:
+            self._log.append(self._time_usec / 1e6, model.x, self._obs, model.w)
+
+    def _send(self, data: bytes) -> None:
+        try:
+            self.sock.sendto(data, self._peer)
+        except OSError:  # the autopilot's port is gone; it will come back from somewhere
+            self.counters.send_errors += 1
+
+    def _send_state(self, heartbeat: bool) -> None:
+        if heartbeat:
+            self._send(self.encoder.heartbeat_origin(self._time_usec, self.config.home))
+        self._send(self._state_datagram)
+        self._last_send_wall = time.perf_counter()
+
+    # ------------------------------------------------------------------ pacing
+
+    def _set_speedup(self, speedup: float) -> None:
+        self._speedup = speedup
+        self._restart_pacing()
+
+    def _restart_pacing(self) -> None:
+        self._pace_wall0 = time.perf_counter()
+        self._pace_step0 = self._steps
+
+    def _pace(self) -> None:
+        """Hold the new state until its wall-clock time: sim time / speedup after the schedule start."""
+        due = self._pace_wall0 + (self._steps - self._pace_step0) * self._period_s / self._speedup
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        elif now - due > PACING_SLACK_S:
+            self._restart_pacing()
+
+    # ------------------------------------------------------------------ parameters
+
+    def _addressed(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.config.system_id) and target_component in (0, SITL_COMPONENT_ID)
+
+    def _send_param(self, name: str, value: float) -> None:
+        if self._peer is not None:
+            self._send(self.encoder.param_value(name, value, len(SIM_PARAMS), self._param_index[name]))
+
+    def _sync_speedup(self) -> None:
+        speedup = self.environment.get_param("SIM_SPEEDUP")
+        if speedup != self._speedup:
+            self._set_speedup(speedup)
+
+    def _on_param_set(self, msg: ParamSet) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            self.counters.ignored += 1
+            return
+        if msg.name not in SIM_PARAM_BY_NAME:
+            self.counters.param_rejected += 1
+            self._warn(f"PARAM_SET of unknown parameter {msg.name!r} ignored")
+            return
+        # Applied between two steps: the next period runs with it (the step boundary).
+        try:
+            value = self.environment.set_param(msg.name, msg.value)
+            self.counters.param_sets += 1
+        except ValueError as exc:
+            self.counters.param_rejected += 1
+            self._warn(f"PARAM_SET rejected: {exc}")
+            value = self.environment.get_param(msg.name)
+        self._sync_speedup()
+        self._send_param(msg.name, value)
+
+    def _on_param_read(self, msg: ParamRequestRead) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            self.counters.ignored += 1
+            return
+        if 0 <= msg.index < len(SIM_PARAMS):
+            name = SIM_PARAMS[msg.index].name
+        elif msg.index < 0 and msg.name in SIM_PARAM_BY_NAME:
+            name = msg.name
+        else:
+            self.counters.ignored += 1
+            return
+        self._send_param(name, self.environment.get_param(name))
+
+    def _on_param_list(self, msg: ParamRequestList) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            self.counters.ignored += 1
+            return
+        for name, value in self.environment.param_values().items():
+            self._send_param(name, value)
+
+
+def _sanitize(c: float) -> float:
+    """A rotor command forced into [0, 1]; NaN means no usable command: rotor off."""
+    if c != c:
+        return 0.0
+    return min(max(c, 0.0), 1.0)
+
+
+def install_signal_handlers(server: SimServer) -> None:
+    """SIGINT and SIGTERM stop the server cleanly (log written, counters printed, exit code 0)."""
+
+    def handler(signum, frame) -> None:
+        if server._stopping:
+            return  # already shutting down: let the log be written
+        server.request_stop()
+        if server._serving:
+            raise StopRequested()  # leave a blocking receive or a pacing sleep at once
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)

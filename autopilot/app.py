@@ -167,9 +167,10 @@ class AutopilotApp:
         self.ignored = 0
         """Ground-station messages no protocol handles (REQUEST_DATA_STREAM, other ids, not for us)."""
         self.handler_errors = 0
-        """Messages whose handler raised (logged; the loop goes on)."""
+        """Messages whose handler raised, and failed periodic duties (logged; the loop goes on)."""
         self._stop = False
         self._step_failures = 0
+        self._last_t_usec = -1
 
         self.state = StateDir(config.state_path)
         self.store = ParamStore(self.state, sysid=self.sysid)
@@ -323,6 +324,9 @@ class AutopilotApp:
             return
         t_usec, est = state
         flight = self.flight
+        if t_usec < self._last_t_usec:
+            self._sim_restarted()
+        self._last_t_usec = t_usec
         try:
             w = flight.step(est, time.monotonic())
         except Exception:  # noqa: BLE001 - a flight-code bug must not take the process and its links down
@@ -330,12 +334,27 @@ class AutopilotApp:
         t2 = perf()
         self.sim.answer(t_usec, w, flight.armed)
         t3 = perf()
-        self.telemetry.tick(t_usec, w)
+        try:
+            self.telemetry.tick(t_usec, w)
+        except Exception:  # noqa: BLE001 - lost telemetry is bad, a vehicle without control is worse
+            self._duty_failed("telemetry")
         t4 = perf()
         stats.steps += 1
         stats.step_ns += t2 - t1
         stats.answer_ns += t3 - t2
         stats.telemetry_ns += t4 - t3
+
+    def _sim_restarted(self) -> None:
+        # A new simulator run (its clock went back): the vehicle is where that run put it, not where
+        # the flight controller was flying it. Stop the motors rather than fly on a teleported state.
+        if self.flight.armed:
+            self.flight.disarm(force=True)
+            self.telemetry.statustext("Simulator restarted: motors stopped", mavlink.MAV_SEVERITY_WARNING)
+
+    def _duty_failed(self, what: str) -> None:
+        self.handler_errors += 1
+        if self.handler_errors <= 10:
+            log.exception("%s failed (the loop goes on)", what)
 
     def _step_failed(self) -> np.ndarray:
         self._step_failures += 1
@@ -382,11 +401,13 @@ class AutopilotApp:
             self.ignored += 1
 
     def _wall_tick(self) -> None:
-        self.sim.tick()
-        self.params.tick()
-        self.missions.tick()
+        for name, duty in (("simulator link", self.sim.tick), ("parameter protocol", self.params.tick),
+                           ("mission protocol", self.missions.tick), ("telemetry", self.telemetry.wall_tick)):  # fmt: skip
+            try:
+                duty()
+            except Exception:  # noqa: BLE001 - one failing duty must not stop the others
+                self._duty_failed(name)
         self.links.tick(time.monotonic())
-        self.telemetry.wall_tick()
 
     def close(self) -> None:
         """Close every socket (idempotent)."""

@@ -120,12 +120,14 @@ class Event:
 MISSION_GAINS = IntegratedPDGains(
     K_x_P=1.85, K_x_D=2.0, K_x_DD=0.0, K_y_P=1.85, K_y_D=2.0, K_y_DD=0.0, K_z_P=2.0, K_z_D=2.5, K_z_DD=0.0,
     K_phi_P=36.0, K_phi_D=12.0, K_theta_P=36.0, K_theta_D=12.0, K_psi_P=9.0, K_psi_D=6.0,
-    K_I=(0.3, 0.3, 0.5), integral_limit=3.0, feedforward=True, tilt_max=math.radians(35.0),
+    K_I=(0.5, 0.5, 0.5), integral_limit=10.0, K_att_I=20.0, att_integral_limit=2.0, feedforward=True,
+    tilt_max=math.radians(35.0),
 )  # fmt: skip
 """The mission controller: Eq. 29-30's structure with gains for a 250 Hz loop (the MC_* defaults).
 
 Table 3's K_DD = 1 puts a step-to-step mode on the edge of stability (ERRATA Q2) and grows at 250 Hz;
-the attitude loop must be much faster than the position loop; the integral term rejects steady wind.
+the attitude loop must be much faster than the position loop; the integral term rejects steady wind
+(K_I * integral_limit = 5 m/s^2 covers a 5 m/s wind's drag A v_w / m = 2.7 m/s^2 with room to spare).
 """
 
 
@@ -698,8 +700,10 @@ class FlightController:
             point = self._task.target if isinstance(self._task, _Goto) else est.xi.copy()
             self._task = _Wait(point, self._psi_hold, est.t + step[1])
         elif step[0] == "land":
+            # Land on the point the previous leg aimed at, not wherever its acceptance radius let us stop.
             est = self.estimate
-            self._task = _Land(est.xi, est.xi[2], est.t, self.settings.land_speed, self._psi_hold)
+            xy = self._task.target if isinstance(self._task, _Goto) else est.xi
+            self._task = _Land(xy, est.xi[2], est.t, self.settings.land_speed, self._psi_hold)
 
     # ----------------------------------------------------------------- missions
 

@@ -176,11 +176,13 @@ _MC = (
     _gain("MC_Z_P", 2.0, "1/s^2", "Mission controller vertical position P gain", "MC"),
     _gain("MC_Z_D", 2.5, "1/s", "Mission controller vertical velocity D gain", "MC"),
     _gain("MC_Z_DD", 0.0, "", "Mission controller vertical acceleration DD gain (ERRATA Q2)", "MC", 10.0),
-    _gain("MC_XY_I", 0.3, "1/s^3", "Mission controller horizontal integral gain", "MC", 100.0),
+    _gain("MC_XY_I", 0.5, "1/s^3", "Mission controller horizontal integral gain", "MC", 100.0),
     _gain("MC_Z_I", 0.5, "1/s^3", "Mission controller vertical integral gain", "MC", 100.0),
-    ParamDef("MC_I_LIM", 3.0, REAL32, 0.0, 100.0, "m s", "Anti-windup: limit of each axis' position-error integral", "MC"),
+    ParamDef("MC_I_LIM", 10.0, REAL32, 0.0, 100.0, "m s", "Anti-windup: limit of each axis' position-error integral", "MC"),
     _gain("MC_ATT_P", 36.0, "1/s^2", "Mission controller roll/pitch P gain (Eq. 30 form)", "MC", 5000.0),
     _gain("MC_ATT_D", 12.0, "1/s", "Mission controller roll/pitch D gain (Eq. 30 form)", "MC", 500.0),
+    _gain("MC_ATT_I", 20.0, "1/s^3", "Mission controller roll/pitch integral gain (a weak rotor's torque)", "MC", 400.0),
+    ParamDef("MC_ATT_I_LIM", 2.0, REAL32, 0.0, 10.0, "rad s", "Anti-windup: limit of the roll/pitch error integrals", "MC"),
     _gain("MC_YAW_P", 9.0, "1/s^2", "Mission controller yaw P gain (Eq. 30 form)", "MC", 5000.0),
     _gain("MC_YAW_D", 6.0, "1/s", "Mission controller yaw D gain (Eq. 30 form)", "MC", 500.0),
     ParamDef("MC_TILT_MAX", 35.0, REAL32, 5.0, 80.0, "deg", "Largest commanded tilt (roll/pitch)", "MC"),
@@ -383,6 +385,7 @@ class ParamStore:
             K_phi_P=att_p, K_phi_D=att_d, K_theta_P=att_p, K_theta_D=att_d,
             K_psi_P=g("MC_YAW_P"), K_psi_D=g("MC_YAW_D"),
             K_I=(g("MC_XY_I"), g("MC_XY_I"), g("MC_Z_I")), integral_limit=g("MC_I_LIM"),
+            K_att_I=g("MC_ATT_I"), att_integral_limit=g("MC_ATT_I_LIM"),
             feedforward=True, tilt_max=math.radians(g("MC_TILT_MAX")),
         )  # fmt: skip
 

@@ -27,10 +27,6 @@ from sitl.frames import GeoOrigin
 
 SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
 """The SITL's component id on the simulator link (25)."""
-HIL_FLAG_LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-"""HIL_ACTUATOR_CONTROLS.flags bit the autopilot sets in lockstep (1)."""
-ARMED_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-"""HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle (128)."""
 IMU_FIELDS_UPDATED = 0x3F
 """HIGHRES_IMU.fields_updated: accelerometer and gyroscope x, y, z."""
 PARAM_ID_LEN = 16

@@ -502,6 +502,83 @@ def test_cli_rejects_bad_arguments(capsys):
     assert "leaves no ground-station link" in err
 
 
+# ============================================================================ the app, in process
+
+
+def test_app_wiring_in_process(tmp_path):
+    """AutopilotApp's loop in a thread between a fake SITL and a raw UDP ground station: lockstep
+    answers, dispatch (parameters, PING, ignored and malformed traffic) and the parameter routing."""
+    from autopilot.app import AppConfig, AutopilotApp
+    import threading
+
+    sitl = FakeSitl()
+    gcs = _udp_peer()
+    config = AppConfig(instance=200, endpoints=(parse_endpoint(f"udpout:127.0.0.1:{gcs.getsockname()[1]}"),),
+                       state_dir=tmp_path / "state", sim_port=sitl.port)  # fmt: skip
+    app = AutopilotApp(config)
+    thread = threading.Thread(target=app.run, daemon=True)
+    thread.start()
+    gmav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+
+    def gcs_messages(until, timeout=5.0):
+        deadline, got = time.monotonic() + timeout, []
+        while time.monotonic() < deadline:
+            try:
+                data, addr = gcs.recvfrom(65535)
+            except socket.timeout:
+                continue
+            got.extend(m for m in parser.parse_buffer(data) or [] if m.get_type() != "BAD_DATA")
+            if until(got):
+                return got, addr
+        raise AssertionError(f"ground station: timed out; got {Counter(m.get_type() for m in got)}")
+
+    try:
+        data, ap_sim_addr = sitl.sock.recvfrom(65535)  # the hello HEARTBEAT: the autopilot introduces itself
+        sitl.send(sitl.enc.heartbeat_origin(0, DEFAULT_HOME), ap_sim_addr)
+        for step in range(3):
+            sitl.send(sitl.enc.state(step * 4000, [0.0, 0.0, -9.81] + [0.0] * 12), ap_sim_addr)
+            while True:
+                answers = [m for m in sitl.receive() if type(m).__name__ == "ActuatorControls"]
+                if answers:
+                    break
+            assert answers[0].time_usec == step * 4000 and answers[0].controls == (0.0, 0.0, 0.0, 0.0)
+        _, ap_gcs_addr = gcs_messages(lambda got: any(m.get_type() == "HOME_POSITION" for m in got))
+        sysid = config.sysid
+        out = [
+            mavlink.MAVLink_ping_message(123, 7, 0, 0),
+            mavlink.MAVLink_request_data_stream_message(sysid, 1, 0, 4, 1),  # MAVProxy's: ignored
+            mavlink.MAVLink_param_set_message(sysid, 1, b"MPC_XY_CRUISE", 4.5, 9),
+            mavlink.MAVLink_param_set_message(sysid + 1, 1, b"MPC_XY_CRUISE", 9.0, 9),  # another vehicle's
+            mavlink.MAVLink_param_set_message(sysid, 1, b"SIM_WIND_SPD", 2.5, 9),
+        ]
+        for m in out:
+            gcs.sendto(m.pack(gmav), ap_gcs_addr)
+            gmav.seq = (gmav.seq + 1) & 0xFF
+        gcs.sendto(b"\xfd\x05not mavlink at all", ap_gcs_addr)
+        got, _ = gcs_messages(lambda got: sum(m.get_type() == "PARAM_VALUE" for m in got) >= 2
+                              and any(m.get_type() == "PING" for m in got))  # fmt: skip
+        ping = next(m for m in got if m.get_type() == "PING")
+        assert (ping.seq, ping.time_usec, ping.target_system, ping.target_component) == (7, 123, 250, 190)
+        values = {m.param_id: m.param_value for m in got if m.get_type() == "PARAM_VALUE"}
+        assert values == {"MPC_XY_CRUISE": 4.5, "SIM_WIND_SPD": 2.5}
+        relayed = []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not relayed:
+            relayed = [m for m in sitl.receive() if getattr(m, "name", "") == "SIM_WIND_SPD" and m.value == 2.5]
+        assert relayed and relayed[0].target_component == 25  # to the SITL (sysid N+1, compid 25)
+    finally:
+        app.request_stop()
+        thread.join(10)
+        gcs.close()
+        sitl.close()
+    assert not thread.is_alive()
+    assert app.flight.settings.cruise_speed == 4.5  # a non-SIM parameter reaches the flight controller
+    assert app.store.get("SIM_WIND_SPD") == 2.5 and app.sim.stats.states == 3
+    assert app.links.malformed >= 1 and app.ignored >= 1 and app.handler_errors == 0
+
+
 # ============================================================================ processes
 
 

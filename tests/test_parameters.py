@@ -161,7 +161,8 @@ def test_flight_settings_follow_parameters():
     assert fs.vehicle == VehicleParams()
     g = fs.gains
     assert (g.K_x_P, g.K_y_D, g.K_z_P, g.K_phi_P, g.K_theta_D, g.K_psi_P) == (1.85, 2.0, 2.0, 36.0, 12.0, 9.0)
-    assert g.K_I == (0.3, 0.3, 0.5) and g.integral_limit == 3.0 and g.feedforward
+    assert g.K_I == (0.5, 0.5, 0.5) and g.integral_limit == 10.0 and g.feedforward
+    assert (g.K_att_I, g.att_integral_limit) == (20.0, 2.0)
     assert g.tilt_max == pytest.approx(math.radians(35.0))
     assert (fs.cruise_speed, fs.max_speed, fs.takeoff_alt, fs.rtl_alt, fs.disarm_land_delay) == (3.0, 6.0, 2.5, 10.0, 2.0)
     s.set("VEH_MASS", 0.6)

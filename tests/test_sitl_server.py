@@ -32,12 +32,30 @@ pytestmark = pytest.mark.timeout(180)
 PARAMS = VehicleParams()
 PERIOD_US = 4000
 HOVER = float(np.float32(PARAMS.hover_speed / PARAMS.w_max))  # what a float32 controls[] field carries
-_BASE_INSTANCE = 40 + (os.getpid() % 16) * 12  # 40..231: parallel runs of this file rarely collide
 _ROOT = Path(__file__).resolve().parents[1]
+# Instances 150..254 (ports 4710..4814), away from the low numbers other tests favour. Each start
+# probes for a free port and waits for the SITL's start-up line (printed once it has bound) before
+# the fake autopilot sends anything, so runs side by side cannot talk to each other's simulator.
+_FIRST_INSTANCE, _N_INSTANCES = 150, 105
 
 
-def instance(k: int) -> int:
-    return _BASE_INSTANCE + k
+def _port_free(inst: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind(("127.0.0.1", 4560 + inst))
+        except OSError:
+            return False
+    return True
+
+
+def free_instance(k: int) -> int:
+    """A free instance, starting from one that depends on k and this process (so parallel runs spread out)."""
+    start = (os.getpid() * 7 + k * 11) % _N_INSTANCES
+    for i in range(_N_INSTANCES):
+        inst = _FIRST_INSTANCE + (start + 13 * i) % _N_INSTANCES
+        if _port_free(inst):
+            return inst
+    raise RuntimeError("no free simulator port in 4710..4814")
 
 
 # ---------------------------------------------------------------------------------------- harness
@@ -173,6 +191,17 @@ class Sitl:
         cmd = [sys.executable, "-m", "sitl", "--instance", str(inst), "--speedup", speedup, *args]
         self.proc = subprocess.Popen(cmd, cwd=_ROOT, stdout=subprocess.DEVNULL, stderr=self._err)
 
+    def wait_bound(self, timeout: float = 120.0) -> bool:
+        """True once the start-up line is out (the port is bound); False if the process exited."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if "quad-sitl: instance" in self.stderr():
+                return True
+            if self.proc.poll() is not None:
+                return False
+            time.sleep(0.05)
+        raise AssertionError(f"quad-sitl did not start within {timeout} s: {self.stderr()}")
+
     def stderr(self) -> str:
         self._err.flush()
         return self.err_path.read_text()
@@ -196,8 +225,14 @@ def sitl_factory(tmp_path):
     aps: list[FakeAutopilot] = []
 
     def start(k: int, *args: str, speedup: str = "0") -> tuple[Sitl, FakeAutopilot]:
-        s = Sitl(tmp_path, instance(k), *args, speedup=speedup)
-        procs.append(s)
+        for _ in range(5):  # another run may take the port between the probe and the bind
+            s = Sitl(tmp_path, free_instance(k), *args, speedup=speedup)
+            procs.append(s)
+            if s.wait_bound():
+                break
+            assert "cannot bind" in s.stderr(), s.stderr()
+        else:
+            raise AssertionError("no simulator port could be bound")
         ap = FakeAutopilot(s.inst)
         aps.append(ap)
         return s, ap
@@ -436,7 +471,7 @@ def test_bad_physics_rate_is_a_clear_usage_error():
 def test_bad_scenario_and_home_are_clear_errors(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[[event]]\nt = 1.0\nset = { SIM_WIND_SPD = 500.0 }\n")
-    r = _run_cli("--scenario", str(bad), "--instance", str(instance(10)))
+    r = _run_cli("--scenario", str(bad), "--instance", str(free_instance(10)))
     assert r.returncode == 2 and "bad.toml:3" in r.stderr and "SIM_WIND_SPD" in r.stderr
     r = _run_cli("--home", "100,0,0")
     assert r.returncode == 2 and "latitude" in r.stderr

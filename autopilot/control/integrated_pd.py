@@ -23,7 +23,8 @@ ERRATA Q1: with the printed K_y_P = 8.55 the loop is unstable as soon as y has t
 10 s into the paper's profile flown along y); 1.85, as for x and z, tracks like x.
 
 Extensions, all off by default (the paper's behaviour): an integral term on the position error
-(Eq. 22's I term) with a clamped integral (anti-windup); the planned d = xi_ddot_d + A xi_dot_d / m
+(Eq. 22's I term) with a clamped integral (anti-windup), and likewise on the roll and pitch errors
+of Eq. 30 (for torques the model does not know of); the planned d = xi_ddot_d + A xi_dot_d / m
 of Eq. 27 added to Eq. 29's output (feed-forward); a tilt limit on phi_c and theta_c.
 """
 
@@ -77,6 +78,11 @@ class IntegratedPDGains:
     integral_limit: float = 5.0
     """Anti-windup clamp on each axis' position-error integral, m s: the integral term supplies at
     most K_I * integral_limit m/s^2 (size it to the largest steady force / mass to be rejected)."""
+    K_att_I: float = 0.0
+    """Integral gain on the roll and pitch errors of Eq. 30, 1/s^3 (Eq. 22's I term). 0 = the paper.
+    It takes up a steady torque the model does not know of (a weak rotor, an offset centre of mass)."""
+    att_integral_limit: float = 2.0
+    """Anti-windup clamp on each of the roll and pitch error integrals, rad s."""
     feedforward: bool = False
     """Add the planned d = xi_ddot_d + A xi_dot_d / m (Eq. 27) to Eq. 29's output."""
     tilt_max: float = math.pi / 2
@@ -157,6 +163,7 @@ class IntegratedPD:
     def reset(self) -> None:
         """Forget the integral and the previous commanded angles (e.g. at take-off or a mode change)."""
         self.integral = np.zeros(3)
+        self.att_integral = [0.0, 0.0]
         self._prev: tuple[float, float] | None = None
 
     def update(
@@ -202,10 +209,18 @@ class IntegratedPD:
             phi_c_dot = (phi_c - self._prev[0]) / dt
             theta_c_dot = (theta_c - self._prev[1]) / dt
         self._prev = (phi_c, theta_c)
+        e_phi, e_theta = phi_c - phi, theta_c - theta
+        i_phi = i_theta = 0.0
+        if g.K_att_I > 0.0:
+            lim = g.att_integral_limit
+            ai = self.att_integral
+            ai[0] = min(max(ai[0] + e_phi * dt, -lim), lim)
+            ai[1] = min(max(ai[1] + e_theta * dt, -lim), lim)
+            i_phi, i_theta = g.K_att_I * ai[0], g.K_att_I * ai[1]
         tau = np.array(
             [
-                (g.K_phi_P * (phi_c - phi) + g.K_phi_D * (phi_c_dot - eta_dot[0])) * p.Ixx,  # Eq. 30
-                (g.K_theta_P * (theta_c - theta) + g.K_theta_D * (theta_c_dot - eta_dot[1])) * p.Iyy,
+                (g.K_phi_P * e_phi + i_phi + g.K_phi_D * (phi_c_dot - eta_dot[0])) * p.Ixx,  # Eq. 30 (+ Eq. 22's I)
+                (g.K_theta_P * e_theta + i_theta + g.K_theta_D * (theta_c_dot - eta_dot[1])) * p.Iyy,
                 (g.K_psi_P * _wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - eta_dot[2])) * p.Izz,
             ]
         )

@@ -408,10 +408,6 @@ class Telemetry:
             status = M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, self.profile.autopilot, base, custom, status, 3)
 
-    def ready(self) -> bool:
-        """Ready to arm as far as the link can tell: sensor data flowing and home known."""
-        return self._sim_healthy() and self.flight.home is not None
-
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
         health = _ALWAYS_HEALTHY

@@ -18,6 +18,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,7 +26,6 @@ from autopilot.control.allocation import allocate
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
 from autopilot.mission import Mission, MissionItem, item_position_ned
 from autopilot.trajectory.jounce import Leg
-from sitl.equations import w_eta_inv
 from sitl.frames import GeoOrigin, model_from_ned, ned_from_model, wrap_pi
 from sitl.params import VehicleParams
 
@@ -169,17 +169,27 @@ class FlightSettings:
     """Rotor speed when armed on the ground, rad/s (spinning, far below lift-off)."""
 
 
-@dataclass(frozen=True)
-class Reference:
-    """What the controller tracks: position, velocity, acceleration (model frame) and yaw."""
+class Reference(NamedTuple):
+    """What the controller tracks: position (m), velocity (m/s), acceleration (m/s^2), model frame, and yaw (rad).
 
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
+    A NamedTuple of plain 3-tuples, not arrays: one is built every control step.
+    """
+
+    pos: tuple
+    vel: tuple
+    acc: tuple
     psi: float
 
 
-_ZERO = np.zeros(3)
+_ZERO = (0.0, 0.0, 0.0)
+
+
+def _euler_rates(eta, nu) -> tuple[float, float, float]:
+    """eta_dot = W_eta^-1 nu (Eq. 4) on floats: the matrix product for one control step."""
+    phi, theta, _ = eta.tolist()
+    p, q, r = nu.tolist()
+    sph, cph, cth, tth = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
+    return (p + (sph * q + cph * r) * tth, cph * q - sph * r, (sph * q + cph * r) / cth)  # Eq. 4 (ERRATA E3)
 
 
 class _Task:
@@ -200,7 +210,7 @@ class _Hold(_Task):
         self.psi = psi
 
     def reference(self, t: float) -> Reference:
-        return Reference(self.point, _ZERO, _ZERO, self.psi)
+        return Reference(tuple(self.point.tolist()), _ZERO, _ZERO, self.psi)
 
 
 class _Goto(_Task):
@@ -211,10 +221,22 @@ class _Goto(_Task):
         self.psi = psi
         self.radius = radius
         self.target = np.array(leg.end, dtype=float)
+        self._start = leg.start.tolist()
+        self._unit = leg.direction.tolist()
 
     def reference(self, t: float) -> Reference:
-        point = self.leg.reference(t)
-        return Reference(point.pos, point.vel, point.acc, self.psi)
+        # Leg.reference's arithmetic on plain floats (it runs every control step).
+        leg = self.leg
+        if t >= leg.t_end:
+            return Reference(tuple(self.target.tolist()), _ZERO, _ZERO, self.psi)
+        s, v, a, _, _ = leg.profile.at(t - leg.t0)
+        u, p0 = self._unit, self._start
+        return Reference(
+            (p0[0] + s * u[0], p0[1] + s * u[1], p0[2] + s * u[2]),
+            (v * u[0], v * u[1], v * u[2]),
+            (a * u[0], a * u[1], a * u[2]),
+            self.psi,
+        )
 
     def update(self, est: Estimate) -> bool:
         return float(np.linalg.norm(est.xi - self.target)) <= self.radius
@@ -239,7 +261,7 @@ class _Land(_Task):
         # Aim a little below the ground so that thrust keeps falling through touchdown.
         z = max(self.z0 - self.speed * (t - self.t0), -0.5)
         vz = -self.speed if z > -0.5 else 0.0
-        return Reference(np.array([self.xy[0], self.xy[1], z]), np.array([0.0, 0.0, vz]), _ZERO, self.psi)
+        return Reference((float(self.xy[0]), float(self.xy[1]), z), (0.0, 0.0, vz), _ZERO, self.psi)
 
     def update(self, est: Estimate) -> bool:
         low = est.xi[2] <= self.TOUCHDOWN_ALT and float(np.linalg.norm(est.xi_dot)) <= self.TOUCHDOWN_SPEED
@@ -282,7 +304,7 @@ class _Offboard(_Task):
             self.psi = psi
 
     def reference(self, t: float) -> Reference:
-        return Reference(self.point, self.vel, _ZERO, self.psi)
+        return Reference(tuple(self.point.tolist()), tuple(self.vel.tolist()), _ZERO, self.psi)
 
     def advance(self, t: float) -> None:
         # A velocity setpoint moves the reference point, so position error does not fight it.
@@ -305,7 +327,7 @@ class FlightController:
         self.mission_state = MissionState.NO_MISSION
         self.home: GeoOrigin | None = None
         self.estimate: Estimate | None = None
-        self.setpoint_ned: np.ndarray | None = None
+        self._ref_pos: tuple | None = None
         self._events: list[Event] = []
         self._task: _Task | None = None
         self._plan: list = []  # remaining steps of a composite manoeuvre (RTL, mission item)
@@ -507,7 +529,6 @@ class FlightController:
         self._offboard.set(pos, vel, psi)
         self._offboard_wall = wall_time
         self._offboard_sim = self.estimate.t if self.estimate is not None else 0.0
-        self.setpoint_ned = ned_from_model(self._offboard.point)
 
     def _enter_offboard(self) -> CommandResult:
         if self._offboard is None:
@@ -540,12 +561,19 @@ class FlightController:
         ref = self._task.reference(est.t)
         if isinstance(self._task, _Offboard):
             self._task.advance(est.t)
-        eta_dot = w_eta_inv(est.eta[0], est.eta[1]) @ est.nu  # Eq. 4
         out = self._pd.update(
-            dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, eta_dot, ref.pos, ref.vel, ref.acc, ref.psi, 0.0, self.settings.vehicle
-        )
-        self.setpoint_ned = ned_from_model(ref.pos)
+            dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, _euler_rates(est.eta, est.nu), ref.pos, ref.vel, ref.acc,
+            ref.psi, 0.0, self.settings.vehicle,
+        )  # fmt: skip
+        self._ref_pos = ref.pos
         return allocate(out.T, out.tau, self.settings.vehicle).w
+
+    @property
+    def setpoint_ned(self) -> np.ndarray | None:
+        """The position the controller is tracking now, NED m (POSITION_TARGET_LOCAL_NED)."""
+        if not self.armed or self._ref_pos is None:
+            return None
+        return ned_from_model(self._ref_pos)
 
     # ----------------------------------------------------------------- internals
 

@@ -118,7 +118,48 @@ def bench_reproduce() -> None:
         print(f"wall time: {time.perf_counter() - t0:.1f} s (one run; includes Numba compilation from a warm cache)")
 
 
-BENCHES = {"physics": bench_physics, "floor": bench_floor, "reproduce": bench_reproduce}
+def bench_lockstep() -> None:
+    """Two processes in lockstep (250 Hz control, 1 kHz physics) flying missions/square.txt as fast as they can."""
+    from quadsim.fly import fly_mission
+
+    print("## lockstep: SITL + autopilot flying the square mission at speed-up 0 (as fast as possible)")
+
+    def run() -> float:
+        with tempfile.TemporaryDirectory() as tmp:
+            s = fly_mission(ROOT / "missions" / "square.txt", speedup=0, out_dir=tmp, log=None, plot=False)
+        if not s.completed:
+            raise RuntimeError(f"the benchmark flight did not complete: {s.reason}")
+        return s.flight_time_s / s.flight_wall_s
+
+    med, runs = _median_runs(run, 3)
+    print(f"real-time factor: {med:.1f}x (median of {len(runs)}: {', '.join(f'{r:.1f}' for r in runs)})")
+
+
+def bench_campaign() -> None:
+    """Campaign throughput: simulated flight-seconds per wall-second with 2 parallel jobs."""
+    from quadsim.campaign import load_campaign, run_campaign
+
+    print("## campaign: 4 runs of the square mission in 5 m/s wind, 2 jobs")
+    with tempfile.TemporaryDirectory() as tmp:
+        scenario = Path(tmp) / "campaign.toml"
+        scenario.write_text(
+            f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = 4\nspeedup = 0\n'
+            "[campaign.ranges]\nSIM_WIND_SPD = [0.0, 5.0]\n[campaign.criteria]\nall_waypoints_reached = true\n"
+        )
+        t0 = time.perf_counter()
+        _, results = run_campaign(load_campaign(scenario), runs=4, jobs=2, out_dir=Path(tmp) / "out", progress=False)
+        wall = time.perf_counter() - t0
+    flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
+    print(f"{flown:.0f} simulated flight-seconds in {wall:.1f} wall-seconds: {flown / wall:.1f} flight-s per wall-s (vehicle start-up included)")
+
+
+BENCHES = {
+    "physics": bench_physics,
+    "floor": bench_floor,
+    "lockstep": bench_lockstep,
+    "campaign": bench_campaign,
+    "reproduce": bench_reproduce,
+}
 
 
 def main() -> int:

@@ -284,6 +284,8 @@ class FlightSummary:
     """The planned polyline, NED m."""
     out_dir: str
     wall_time_s: float = 0.0
+    flight_wall_s: float = 0.0
+    """Wall seconds from the mission start to its end (flight_time_s / flight_wall_s = real-time factor)."""
     statustexts: tuple[str, ...] = field(default=())
 
     @property
@@ -319,6 +321,7 @@ class FlightSummary:
             distance_m=f(d["distance_m"]), max_error_m=f(d["max_error_m"]), rms_error_m=f(d["rms_error_m"]),
             waypoints=wps, planned_path=tuple(tuple(f(c) for c in p) for p in d["planned_path"]),
             out_dir=d["out_dir"], wall_time_s=float(d.get("wall_time_s", 0.0)),
+            flight_wall_s=float(d.get("flight_wall_s", 0.0)),
             statustexts=tuple(d.get("statustexts", ())),
         )
 
@@ -550,6 +553,7 @@ def fly_mission(
             raise FlyError(f"cannot start the mission: {exc}") from exc
         start_s = next((t for t, kind, v in reversed(gcs.timeline) if kind == "armed" and v == 1), gcs.sim_time())
         say(f"[{start_s:7.1f} s] armed in MISSION mode, mission started")
+        flight_wall0 = time.monotonic()
 
         def finished() -> bool:
             if not gcs.mission_complete():
@@ -582,6 +586,7 @@ def fly_mission(
         except GcsError as exc:  # a vehicle process ended during the flight
             reason = str(exc)
         end_wall_sim = gcs.sim_time()
+        flight_wall = time.monotonic() - flight_wall0
         track = gcs.track_with_velocity()
         timeline = gcs.timeline
         reached = gcs.reached
@@ -592,7 +597,8 @@ def fly_mission(
     summary = FlightSummary(
         mission=str(mission_path), completed=completed, reason=reason, instance=procs.instance, seed=seed,
         speedup=float(speedup), params=tuple(applied), planned_path=tuple(map(_tup, planned_polyline(plan))),
-        out_dir=str(out_dir), wall_time_s=time.monotonic() - wall0, statustexts=texts, **figures,
+        out_dir=str(out_dir), wall_time_s=time.monotonic() - wall0, flight_wall_s=flight_wall, statustexts=texts,
+        **figures,
     )
     write_track_csv(out_dir / "track.csv", track, active, err, plan)
     (out_dir / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")

@@ -162,7 +162,8 @@ class VehicleProcesses:
     to 14550 and 14540+N. ``log``: folder for ``sitl.log`` and ``autopilot.log`` (each process's
     stdout and stderr); None uses a temporary folder, removed at a clean stop.
     ``sim_log``: the simulator's ground-truth log (``--log``). ``tlog``: the ground station's
-    telemetry log. ``on_statustext``: called with the vehicle's STATUSTEXTs.
+    telemetry log. ``on_statustext``: called with the vehicle's STATUSTEXTs. ``pin_cpu``: run both
+    processes on one CPU core (chosen by instance), which makes the lockstep hand-off much cheaper.
     """
 
     def __init__(
@@ -183,6 +184,7 @@ class VehicleProcesses:
         ready_timeout: float = 120.0,
         stop_timeout: float = 5.0,
         on_statustext: Callable[[float, int, str], None] | None = None,
+        pin_cpu: bool = True,
     ) -> None:
         if not speedup >= 0:
             raise ValueError(f"speedup must be >= 0, got {speedup!r}")
@@ -212,6 +214,7 @@ class VehicleProcesses:
         self.ready_timeout = ready_timeout
         self.stop_timeout = stop_timeout
         self._on_statustext = on_statustext
+        self.pin_cpu = pin_cpu
         self._lock: _InstanceLock | None = None
         self._procs: dict[str, subprocess.Popen] = {}
         self._temp_dirs: list[Path] = []
@@ -305,7 +308,15 @@ class VehicleProcesses:
         with open(self.log_path(name), "wb") as logf:
             logf.write(f"$ {' '.join(cmd)}\n".encode())
             logf.flush()
-            self._procs[name] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT)
+            self._procs[name] = proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT)
+        if self.pin_cpu and hasattr(os, "sched_setaffinity"):
+            # Lockstep is strictly sequential, so the pair loses nothing on one core and gains a lot:
+            # a hand-off to a process on another (idle) vCPU costs ~40 us of wake-up here, ~3 us on the same one.
+            cores = sorted(os.sched_getaffinity(0))
+            try:
+                os.sched_setaffinity(proc.pid, {cores[self.instance % len(cores)]})
+            except OSError:  # the process already ended; check_alive reports it
+                pass
 
     def check_alive(self) -> str | None:
         """None while both processes run; else which one ended, with its exit code and log tail."""

@@ -62,11 +62,17 @@ _RK4_EULER_LAGRANGE = make_rk4(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE)
 # with the closures it calls, so a new process loads it in well under a second instead of
 # compiling for seconds (closures alone are never cache hits).
 @njit(error_model="numpy", cache=True)
-def _advance(kind, x, w, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
-    """n RK4 steps with rotor commands w_cmd held (motor lag solved exactly); False if x became non-finite."""
+def _advance(kind, x, w, w_in, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
+    """n RK4 steps with rotor commands w_in held (motor lag solved exactly); False if x became non-finite.
+
+    w_cmd receives w_in clipped to [0, w_max] (a NaN stays NaN, and so makes the state non-finite).
+    """
     k1, k2, k3, k4, xs = stages
     u0, uh, u1 = wrench
-    tau = p[P_MOTOR_TAU]
+    tau, w_max = p[P_MOTOR_TAU], p[P_WMAX]
+    for i in range(4):
+        c = w_in[i]
+        w_cmd[i] = w_max if c > w_max else (0.0 if c < 0.0 else c)
     for _ in range(n):
         # The rotor wrench at the three times RK4 samples: t, t + dt/2, t + dt.
         dyn.motor_response(w, w_cmd, tau, 0.0, wbuf, wdbuf)
@@ -90,11 +96,18 @@ def _advance(kind, x, w, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbu
     return finite
 
 
-_DERIVATIVE = {
-    Formulation.QUATERNION: dyn.f_quaternion,
-    Formulation.NEWTON_EULER: dyn.f_newton_euler,
-    Formulation.EULER_LAGRANGE: dyn.f_euler_lagrange,
-}
+@njit(error_model="numpy", cache=True)
+def _derivative(kind, x, w, p, env, flags, wr, wd0, out):
+    """dx/dt of the formulation ``kind`` at x with rotor speeds w (rotor accelerations taken as 0)."""
+    dyn.rotor_wrench(w, wd0, p, env, flags, wr)
+    if kind == 0:
+        dyn.f_quaternion(x, wr, p, env, out)
+    elif kind == 1:
+        dyn.f_newton_euler(x, wr, p, env, out)
+    else:
+        dyn.f_euler_lagrange(x, wr, p, env, out)
+
+
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -147,10 +160,11 @@ class QuadModel:
         quat = self.options.formulation is Formulation.QUATERNION
         self._n = dyn.QUAT_STATE_SIZE if quat else dyn.EULER_STATE_SIZE
         self._kind = _KIND[self.options.formulation]
-        self._f = _DERIVATIVE[self.options.formulation]
         self._stages = make_stages(self._n)
         self._wrench = tuple(np.zeros(dyn.WRENCH_SIZE) for _ in range(3))
         self._wbuf = np.zeros(4)
+        self._wr_now = np.zeros(dyn.WRENCH_SIZE)
+        self._wd0 = np.zeros(4)
         self._wdbuf = np.zeros(4)
         self.x = np.zeros(self._n)
         self.w = np.zeros(4)
@@ -191,10 +205,10 @@ class QuadModel:
 
     def step(self, w_cmd, n: int = 1) -> None:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
-        np.clip(np.asarray(w_cmd, dtype=float), 0.0, self._p[P_WMAX], out=self.w_cmd)
+        w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
         ok = _advance(
             self._kind,
-            self.x, self.w, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
+            self.x, self.w, w_in, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
         )
         self.steps += n
         self.t = self.steps * self.dt
@@ -264,10 +278,8 @@ class QuadModel:
 
     def derivative(self) -> np.ndarray:
         """dx/dt at the current state and rotor speeds."""
-        wr = np.zeros(dyn.WRENCH_SIZE)
-        dyn.rotor_wrench(self.w, np.zeros(4), self._p, self.env, self.flags, wr)
-        out = np.zeros(self._n)
-        self._f(self.x, wr, self._p, self.env, out)
+        out = np.empty(self._n)
+        _derivative(self._kind, self.x, self.w, self._p, self.env, self.flags, self._wr_now, self._wd0, out)
         if self.on_ground and out[5] <= 0.0:
             out[3:6] = 0.0  # the ground's normal force and friction balance the net force
         return out

@@ -270,3 +270,13 @@ def test_feedforward_flies_the_planned_x_open_loop(options):
     assert np.max(np.abs(pos[:, 0] - planned)) < 2e-5
     assert np.max(np.abs(pos[:, 1])) < 1e-9 and np.max(np.abs(pos[:, 2])) < 1e-7
     assert pos[-1, 0] == pytest.approx(PAPER.distance, abs=2e-5)
+
+
+def test_scalar_evaluation_matches_the_vectorised_one():
+    from autopilot.trajectory.jounce import JounceProfile
+
+    prof = JounceProfile(1.0, 0.5, 2.0)
+    t = np.linspace(-1.0, prof.duration + 1.0, 777)
+    vectorised = np.array(prof.all(t)).T
+    scalar = np.array([prof.at(x) for x in t])
+    assert np.allclose(scalar, vectorised, rtol=0, atol=1e-12)

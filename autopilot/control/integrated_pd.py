@@ -135,6 +135,11 @@ class ControlOutput:
     """Commanded pitch rate used in Eq. 30, rad/s."""
 
 
+def _floats(v) -> list[float]:
+    """A 3-vector as Python floats (arithmetic on NumPy scalars is several times slower)."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+
+
 def _wrap_pi(angle: float) -> float:
     """Angle in (-pi, pi]."""
     return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
@@ -158,11 +163,13 @@ class IntegratedPD:
         if not isinstance(value, IntegratedPDGains):
             raise TypeError(f"gains must be IntegratedPDGains, got {type(value).__name__}")
         self._gains = value
-        self._KP, self._KD, self._KDD, self._KI = value.vectors()
-        self._integrating = bool(self._KI.any())
+        # Plain floats: the update runs at 250 Hz, where NumPy's per-call overhead on 3-vectors dominates.
+        self._axes = tuple(zip(*(v.tolist() for v in value.vectors())))  # per axis (K_P, K_D, K_DD, K_I)
+        self._integrating = any(value.K_I)
+
     def reset(self) -> None:
         """Forget the integral and the previous commanded angles (e.g. at take-off or a mode change)."""
-        self.integral = np.zeros(3)
+        self._integral = [0.0, 0.0, 0.0]
         self.att_integral = [0.0, 0.0]
         self._prev: tuple[float, float] | None = None
 
@@ -185,19 +192,25 @@ class IntegratedPD:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"IntegratedPD.update: dt must be a positive number of seconds, got {dt!r}")
         g = self._gains
-        e = np.subtract(ref_pos, xi)
-        if self._integrating:
-            # Clamping anti-windup: the integral cannot store more than integral_limit (m s) per axis.
-            self.integral = np.clip(self.integral + e * dt, -g.integral_limit, g.integral_limit)
-        d = self._KP * e + self._KD * np.subtract(ref_vel, xi_dot) + self._KDD * np.subtract(ref_acc, xi_ddot)  # Eq. 29
-        if self._integrating:
-            d += self._KI * self.integral
-        if g.feedforward:
-            d += np.add(ref_acc, np.array([p.Ax, p.Ay, p.Az]) * ref_vel / p.m)  # Eq. 27 of the plan
-        dx, dy, dz = float(d[0]), float(d[1]), float(d[2])
+        pos, vel, acc = _floats(ref_pos), _floats(ref_vel), _floats(ref_acc)
+        x, v, a = _floats(xi), _floats(xi_dot), _floats(xi_ddot)
+        drag_per_mass = (p.Ax / p.m, p.Ay / p.m, p.Az / p.m)
+        lim = g.integral_limit
+        d = [0.0, 0.0, 0.0]
+        for i, (kp, kd, kdd, ki) in enumerate(self._axes):
+            e = pos[i] - x[i]
+            di = kp * e + kd * (vel[i] - v[i]) + kdd * (acc[i] - a[i])  # Eq. 29
+            if self._integrating:
+                # Clamping anti-windup: the integral cannot store more than integral_limit (m s) per axis.
+                self._integral[i] = min(max(self._integral[i] + e * dt, -lim), lim)
+                di += ki * self._integral[i]
+            if g.feedforward:
+                di += acc[i] + drag_per_mass[i] * vel[i]  # Eq. 27 of the plan
+            d[i] = di
+        dx, dy, dz = d
         if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
             raise ValueError(f"IntegratedPD.update: non-finite acceleration command {d!r} (check the state and reference)")
-        phi, theta, psi = float(eta[0]), float(eta[1]), float(eta[2])
+        phi, theta, psi = _floats(eta)
         phi_c, theta_c, T = eq26(dx, dy, dz, psi, p.g, p.m)  # Eq. 26, ERRATA E8
         if abs(phi_c) > g.tilt_max or abs(theta_c) > g.tilt_max:
             phi_c = min(max(phi_c, -g.tilt_max), g.tilt_max)
@@ -217,11 +230,17 @@ class IntegratedPD:
             ai[0] = min(max(ai[0] + e_phi * dt, -lim), lim)
             ai[1] = min(max(ai[1] + e_theta * dt, -lim), lim)
             i_phi, i_theta = g.K_att_I * ai[0], g.K_att_I * ai[1]
+        dphi, dtheta, dpsi = _floats(eta_dot)
         tau = np.array(
             [
-                (g.K_phi_P * e_phi + i_phi + g.K_phi_D * (phi_c_dot - eta_dot[0])) * p.Ixx,  # Eq. 30 (+ Eq. 22's I)
-                (g.K_theta_P * e_theta + i_theta + g.K_theta_D * (theta_c_dot - eta_dot[1])) * p.Iyy,
-                (g.K_psi_P * _wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - eta_dot[2])) * p.Izz,
+                (g.K_phi_P * e_phi + i_phi + g.K_phi_D * (phi_c_dot - dphi)) * p.Ixx,  # Eq. 30 (+ Eq. 22's I)
+                (g.K_theta_P * e_theta + i_theta + g.K_theta_D * (theta_c_dot - dtheta)) * p.Iyy,
+                (g.K_psi_P * _wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - dpsi)) * p.Izz,
             ]
         )
-        return ControlOutput(float(T), tau, phi_c, theta_c, d, phi_c_dot, theta_c_dot)
+        return ControlOutput(float(T), tau, phi_c, theta_c, np.array(d), phi_c_dot, theta_c_dot)
+
+    @property
+    def integral(self) -> np.ndarray:
+        """The position-error integrals (x, y, z), m s."""
+        return np.array(self._integral)

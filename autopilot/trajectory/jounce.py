@@ -13,6 +13,7 @@ Pure computation.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -25,12 +26,13 @@ _K_AJ = (_PI + 4.0) / (2.0 * _PI)
 """J_peak = A_peak / (_K_AJ b)."""
 
 
-def _half_sine_integrals(tau, A, om, j0, a0, v0, p0):
+def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
     """Snap A sin(om tau) from a state (jerk j0, acc a0, vel v0, pos p0) at tau = 0, integrated exactly.
 
     A = 0 gives the polynomial motion of a constant jerk (om is then irrelevant but must be finite).
+    Vectorised over tau with NumPy's sin/cos; pass math.sin/math.cos for one scalar time (the 250 Hz loop).
     """
-    s, c = np.sin(om * tau), np.cos(om * tau)
+    s, c = sin(om * tau), cos(om * tau)
     k = A / om
     snap = A * s
     jerk = j0 + k * (1.0 - c)
@@ -59,6 +61,9 @@ class JounceProfile:
         if self.b == 0.0 and self.a != 0.0:
             raise ValueError(f"JounceProfile: b = 0 is only valid with a = 0 (a standstill), got a = {self.a!r}")
         object.__setattr__(self, "_pieces", self._build_pieces())
+        starts, amps, oms, states = self._pieces  # type: ignore[attr-defined]
+        # The same pieces as plain floats, for the scalar path (at): no NumPy dispatch per control step.
+        object.__setattr__(self, "_pieces_py", (starts.tolist(), amps.tolist(), oms.tolist(), states.tolist()))
 
     def _build_pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Start times, amplitudes, frequencies and initial states (jerk, acc, vel, pos) of the 8 pieces."""
@@ -86,6 +91,15 @@ class JounceProfile:
         tau = tc - starts[i]
         st = states[i]
         return _half_sine_integrals(tau, amps[i], oms[i], st[..., 0], st[..., 1], st[..., 2], st[..., 3])
+
+    def at(self, t: float) -> tuple[float, float, float, float, float]:
+        """(pos, vel, acc, jerk, snap) at one time t (s): the scalar form of ``all``, ~10x cheaper."""
+        starts, amps, oms, states = self._pieces_py  # type: ignore[attr-defined]
+        tc = max(float(t), 0.0)
+        i = min(max(bisect.bisect_right(starts, tc) - 1, 0), 7)
+        j0, a0, v0, p0 = states[i]
+        snap, jerk, acc, vel, pos = _half_sine_integrals(tc - starts[i], amps[i], oms[i], j0, a0, v0, p0, math.sin, math.cos)
+        return pos, vel, acc, jerk, snap
 
     def snap(self, t):
         """Jounce d^4x/dt^4, m/s^4, at time(s) t (s); 0 before 0 and after the end."""
@@ -253,7 +267,7 @@ class Leg:
         if t >= self.t_end:
             z = np.zeros(3)
             return TrajectoryPoint(t, self.end.copy(), z, z.copy(), z.copy(), z.copy())
-        s, v, a, j, sn = (float(x) for x in self.profile.all(t - self.t0))
+        s, v, a, j, sn = self.profile.at(t - self.t0)
         u = self._unit  # type: ignore[attr-defined]
         return TrajectoryPoint(t, self.start + s * u, v * u, a * u, j * u, sn * u)
 

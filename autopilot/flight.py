@@ -571,6 +571,8 @@ class FlightController:
     @property
     def setpoint_ned(self) -> np.ndarray | None:
         """The position the controller is tracking now, NED m (POSITION_TARGET_LOCAL_NED)."""
+        if self.mode is FlightMode.OFFBOARD and self._offboard is not None:
+            return ned_from_model(self._offboard.point)
         if not self.armed or self._ref_pos is None:
             return None
         return ned_from_model(self._ref_pos)

@@ -1,14 +1,12 @@
-"""MAVLink 2 framing for the few messages of the lockstep hot path, without pymavlink's generic codec.
+"""MAVLink 2 framing without pymavlink's generic codec: the one place both processes frame bytes.
 
-The simulator link carries four message types at 250 Hz in each direction; pymavlink's
-pure-Python encoder and byte-by-byte parser cost 4-7 us per message, most of the
-lockstep budget. This codec frames the same bytes (MAVLink 2, unsigned, trailing zeros
-of the payload truncated as the spec asks) from pymavlink's generated message metadata
-(wire-order ``struct`` format, ``crc_extra``) and a C CRC (fastcrc, the one pymavlink
-itself uses when installed), and parses a datagram of such frames with one ``struct``
-call per message. Anything it does not know goes to the caller as raw frames, so the
-caller can hand them to pymavlink. The output is bit-for-bit what pymavlink produces
-(tests/test_fastmav.py checks it).
+The simulator link carries a few message types at 250 Hz each way, and ground-station telemetry
+is sent on several links; pymavlink's pure-Python ``pack`` and byte-by-byte parser cost 4-7 us
+per message, most of the lockstep budget. The pieces here frame the same bytes (MAVLink 2,
+unsigned, trailing zeros of the payload truncated as the spec asks) from pymavlink's generated
+message metadata (wire-order ``struct`` format, ``crc_extra``, id) and its C CRC (fastcrc, which
+pymavlink itself uses when installed). tests/test_fastmav.py checks them bit for bit against
+pymavlink.
 """
 
 from __future__ import annotations
@@ -17,105 +15,67 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
-try:
-    from fastcrc import crc16 as _fastcrc16
-
-    def _crc(data: bytes, extra: int) -> int:
-        return _fastcrc16.mcrf4xx(data + bytes((extra,)), 0xFFFF)
-
-except ImportError:  # pragma: no cover - fastcrc is a dependency; keep working without it
-    from pymavlink.generator.mavcrc import x25crc
-
-    def _crc(data: bytes, extra: int) -> int:
-        crc = x25crc(data)
-        crc.accumulate(bytes((extra,)))
-        return crc.crc
-
-
-STX = 0xFD
-HEADER = struct.Struct("<BBBBBBBHB")  # stx, len, incompat, compat, seq, sysid, compid, msgid (24 bits: low 16 + high 8)
+MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
+SIGNATURE_LEN = 13
+_HEADER = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sysid, compid, msgid (low 16, high 8)
+_MAGIC = b"\xfd"
+CRC_EXTRA = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mavlink.mavlink_map.items()}
+"""The CRC extra byte of every message of the common dialect, by id."""
 
 
-class _Spec:
-    """What framing one message type needs, taken from pymavlink's generated class."""
-
-    __slots__ = ("cls", "msgid", "struct", "size", "crc_extra", "array_fields")
-
-    def __init__(self, cls):
-        self.cls = cls
-        self.msgid = cls.id
-        self.struct = cls.unpacker
-        self.size = cls.unpacker.size
-        self.crc_extra = cls.crc_extra
-        self.array_fields = any(cls.array_lengths)
+def crc16(data, initial: int = 0xFFFF) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` (any bytes-like object), continuing from ``initial``."""
+    if mavlink.mcrf4xx is not None:
+        return mavlink.mcrf4xx(data, initial)
+    crc = mavlink.x25crc()  # pragma: no cover - pure Python, ~15 us per frame
+    crc.crc = initial
+    crc.accumulate(bytes(data))
+    return crc.crc
 
 
-class FastMav:
-    """Pack and parse a fixed set of MAVLink 2 messages for one link end (own sequence number)."""
+class Framer:
+    """Frames one message type: ``frame(seq, sysid, compid, *fields)`` with the fields in wire order.
 
-    def __init__(self, src_system: int, src_component: int, classes):
-        self.src_system = src_system
-        self.src_component = src_component
-        self._seq = 0
-        self._specs = {cls.id: _Spec(cls) for cls in classes}
-        self.bad_frames = 0
-        """Frames dropped: bad CRC, truncated, or not MAVLink 2."""
+    Wire order is the class's ``ordered_fieldnames`` (largest types first), arrays flattened.
+    """
 
-    def pack(self, cls, *values) -> bytes:
-        """One frame of message cls with its fields in wire order (cls.ordered_fieldnames; arrays flattened)."""
-        spec = self._specs[cls.id]
-        payload = spec.struct.pack(*values).rstrip(b"\x00") or b"\x00"
-        msgid = spec.msgid
-        header = HEADER.pack(STX, len(payload), 0, 0, self._seq, self.src_system, self.src_component, msgid & 0xFFFF, msgid >> 16)
-        self._seq = (self._seq + 1) & 0xFF
-        body = header[1:] + payload
-        return header[:1] + body + struct.pack("<H", _crc(body, spec.crc_extra))
+    __slots__ = ("_payload", "_extra", "_lo", "_hi")
 
-    def parse(self, data: bytes) -> tuple[list[tuple[int, int, int, tuple]], list[bytes]]:
-        """Split a datagram into known messages (msgid, sysid, compid, wire-order values) and other raw frames.
+    def __init__(self, cls: type[mavlink.MAVLink_message]):
+        self._payload = cls.unpacker
+        self._extra = bytes((cls.crc_extra,))
+        self._lo = cls.id & 0xFFFF
+        self._hi = cls.id >> 16
 
-        Frames that fail their CRC or are cut short are dropped and counted in bad_frames.
-        """
-        known: list[tuple[int, int, int, tuple]] = []
-        other: list[bytes] = []
-        i, n = 0, len(data)
-        while i < n:
-            if data[i] != STX:
-                # Not MAVLink 2 framing here (v1 or garbage): hand the rest to the generic parser.
-                other.append(data[i:])
-                break
-            if n - i < 12:
-                self.bad_frames += 1
-                break
-            length, incompat = data[i + 1], data[i + 2]
-            end = i + 12 + length + (13 if incompat & IFLAG_SIGNED else 0)
-            if end > n:
-                self.bad_frames += 1
-                break
-            frame = data[i:end]
-            i = end
-            msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-            spec = self._specs.get(msgid)
-            if spec is None or incompat & IFLAG_SIGNED:
-                other.append(frame)
-                continue
-            body = frame[1 : 10 + length]
-            if struct.unpack_from("<H", frame, 10 + length)[0] != _crc(body, spec.crc_extra):
-                self.bad_frames += 1
-                continue
-            payload = frame[10 : 10 + length]
-            if length < spec.size:
-                payload = payload + bytes(spec.size - length)
-            elif length > spec.size:
-                payload = payload[: spec.size]  # a newer definition with extensions we do not read
-            known.append((msgid, frame[5], frame[6], spec.struct.unpack(payload)))
-        return known, other
+    def frame(self, seq: int, sysid: int, compid: int, *wire_fields) -> bytes:
+        payload = self._payload.pack(*wire_fields).rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncation, >= 1 byte
+        body = _HEADER.pack(len(payload), 0, 0, seq, sysid, compid, self._lo, self._hi) + payload
+        # The CRC covers everything after the magic byte, then the message's CRC extra.
+        return _MAGIC + body + crc16(self._extra, crc16(body)).to_bytes(2, "little")
 
 
-def wire_fields(cls) -> list[str]:
-    """Field names of cls in wire order: the order FastMav.pack takes and FastMav.parse returns values."""
-    return list(cls.ordered_fieldnames)
+def resequence(frame: bytearray, seq: int, crc_extra: bytes) -> None:
+    """Give an unsigned MAVLink 2 frame another sequence number (and the CRC that goes with it)."""
+    frame[4] = seq
+    crc = crc16(crc_extra, crc16(memoryview(frame)[1:-2]))
+    frame[-2] = crc & 0xFF
+    frame[-1] = crc >> 8
 
 
-__all__ = ["FastMav", "wire_fields", "mavlink"]
+def frame_ok(data, start: int, length: int, crc_extra: bytes) -> bool:
+    """True if the unsigned-part CRC of the frame at ``data[start:]`` with payload ``length`` checks out."""
+    crc_at = start + 10 + length
+    mv = memoryview(data)
+    return crc16(crc_extra, crc16(mv[start + 1 : crc_at])) == data[crc_at] | (data[crc_at + 1] << 8)
+
+
+def unpack_payload(data, start: int, length: int, unpacker: struct.Struct) -> tuple:
+    """Unpack a MAVLink 2 payload, restoring the trailing zeros the sender truncated."""
+    size = unpacker.size
+    if length >= size:
+        return unpacker.unpack_from(data, start)
+    return unpacker.unpack(bytes(data[start : start + length]) + bytes(size - length))
+
+
+__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "resequence", "unpack_payload", "mavlink"]

@@ -23,6 +23,7 @@ from typing import NamedTuple, Sequence, Union
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.fastmav import Framer, crc16
 from sitl.frames import GeoOrigin
 
 SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
@@ -31,45 +32,12 @@ IMU_FIELDS_UPDATED = 0x3F
 """HIGHRES_IMU.fields_updated: accelerometer and gyroscope x, y, z."""
 PARAM_ID_LEN = 16
 
-_HEADER = struct.Struct("<BBBBBBHB")  # MAVLink 2 header after the magic byte 0xFD
-_MAGIC = b"\xfd"
-
-if mavlink.mcrf4xx is not None:  # pymavlink's own choice: fastcrc's X.25 CRC when installed
-    _crc16 = mavlink.mcrf4xx
-else:  # pragma: no cover - pure-Python fallback
-
-    def _crc16(data: bytes, initial: int = 0xFFFF) -> int:
-        crc = mavlink.x25crc()
-        crc.crc = initial
-        crc.accumulate(data)
-        return crc.crc
-
-
-class _Framer:
-    """MAVLink 2 framing (unsigned) of one message type, from its pymavlink definition."""
-
-    __slots__ = ("_payload", "_extra", "_lo", "_hi")
-
-    def __init__(self, cls: type[mavlink.MAVLink_message]):
-        self._payload = cls.unpacker
-        self._extra = bytes((cls.crc_extra,))
-        self._lo = cls.id & 0xFFFF
-        self._hi = cls.id >> 16
-
-    def frame(self, seq: int, sysid: int, compid: int, *wire_fields) -> bytes:
-        """One frame; wire_fields in the definition's wire order (``ordered_fieldnames``)."""
-        payload = self._payload.pack(*wire_fields).rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncation, >= 1 byte
-        body = _HEADER.pack(len(payload), 0, 0, seq, sysid, compid, self._lo, self._hi) + payload
-        # The CRC covers everything after the magic byte, then the message's CRC extra.
-        return _MAGIC + body + _crc16(self._extra, _crc16(body)).to_bytes(2, "little")
-
-
-_IMU = _Framer(mavlink.MAVLink_highres_imu_message)
-_ATTITUDE = _Framer(mavlink.MAVLink_attitude_message)
-_LOCAL_POS = _Framer(mavlink.MAVLink_local_position_ned_message)
-_HEARTBEAT = _Framer(mavlink.MAVLink_heartbeat_message)
-_ORIGIN = _Framer(mavlink.MAVLink_gps_global_origin_message)
-_PARAM_VALUE = _Framer(mavlink.MAVLink_param_value_message)
+_IMU = Framer(mavlink.MAVLink_highres_imu_message)
+_ATTITUDE = Framer(mavlink.MAVLink_attitude_message)
+_LOCAL_POS = Framer(mavlink.MAVLink_local_position_ned_message)
+_HEARTBEAT = Framer(mavlink.MAVLink_heartbeat_message)
+_ORIGIN = Framer(mavlink.MAVLink_gps_global_origin_message)
+_PARAM_VALUE = Framer(mavlink.MAVLink_param_value_message)
 
 
 class LinkEncoder:
@@ -205,7 +173,7 @@ class LinkDecoder:
         # Fast path: one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame, the datagram of every period.
         # (magic, no incompat flags = unsigned, length consistent, message id 93).
         if n >= 12 and data[0] == 253 and data[2] == 0 and data[1] + 12 == n and data[7:10] == _HIL_ID_BYTES:
-            if _crc16(_HIL_EXTRA, _crc16(data[1 : n - 2])) != data[n - 2] | (data[n - 1] << 8):
+            if crc16(_HIL_EXTRA, crc16(data[1 : n - 2])) != data[n - 2] | (data[n - 1] << 8):
                 self.malformed += 1
                 return []
             payload = data[10 : n - 2]

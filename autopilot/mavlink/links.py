@@ -33,6 +33,8 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.fastmav import IFLAG_SIGNED, MAGIC_V2, crc16, resequence  # noqa: F401 - re-exported for the links
+
 log = logging.getLogger(__name__)
 
 GCS_PORT = 14550
@@ -48,29 +50,6 @@ TCP_RECONNECT_S = 1.0
 READ_BURST = 64
 """Datagrams read from one socket per readiness event, so one busy peer cannot stall the loop."""
 
-_MAGIC_V2 = 0xFD
-_IFLAG_SIGNED = 0x01
-
-
-def crc16(data, initial: int = 0xFFFF) -> int:
-    """MAVLink's CRC-16/MCRF4XX of ``data`` (any bytes-like object), continuing from ``initial``.
-
-    pymavlink's own choice of implementation: fastcrc's (~0.1 us per frame) when installed.
-    """
-    if mavlink.mcrf4xx is not None:
-        return mavlink.mcrf4xx(data, initial)
-    crc = mavlink.x25crc()  # pragma: no cover - pure Python, ~15 us per frame
-    crc.crc = initial
-    crc.accumulate(bytes(data))
-    return crc.crc
-
-
-def resequence(frame: bytearray, seq: int, crc_extra: bytes) -> None:
-    """Give an unsigned MAVLink 2 frame another sequence number (and the CRC that goes with it)."""
-    frame[4] = seq
-    crc = crc16(crc_extra, crc16(memoryview(frame)[1:-2]))
-    frame[-2] = crc & 0xFF
-    frame[-1] = crc >> 8
 
 
 _SCHEMES = ("udpout", "udpin", "udp", "tcpin", "tcp")
@@ -558,7 +537,7 @@ class LinkSet:
         if len(links) == 1:
             return
         extra = getattr(msg, "crc_extra", None)
-        if buf[0] != _MAGIC_V2 or buf[2] & _IFLAG_SIGNED or extra is None:
+        if buf[0] != MAGIC_V2 or buf[2] & IFLAG_SIGNED or extra is None:
             for link in links[1:]:
                 link.send(msg)
             return

@@ -35,8 +35,8 @@ from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight import Estimate
-from autopilot.mavlink.links import crc16 as _crc16
 from sitl.equations import rotation_matrix
+from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload
 from sitl.frames import GeoOrigin
 
 log = logging.getLogger(__name__)
@@ -60,24 +60,11 @@ ADOPTED_FROM_SITL = frozenset({"SIM_SPEEDUP"})
 from the SITL (PARAM_REQUEST_READ) instead of pushed to it, so ``quad-sitl --speedup 0`` is not
 undone by the autopilot's stored value. A PARAM_SET from a ground station is still relayed."""
 
-_MAGIC_V2 = 0xFD
-_IFLAG_SIGNED = 0x01
-_SIGNATURE_LEN = 13
-_HEADER = struct.Struct("<BBBBBBBHB")
-
 _IMU = mavlink.MAVLink_highres_imu_message
 _ATT = mavlink.MAVLink_attitude_message
 _LPOS = mavlink.MAVLink_local_position_ned_message
 _HIL = mavlink.MAVLink_hil_actuator_controls_message
-_CRC_EXTRA = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
-_CRC_EXTRA_BYTE = {msgid: bytes((extra,)) for msgid, extra in _CRC_EXTRA.items()}
-
-def frame_v2(msgid: int, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
-    """One unsigned MAVLink 2 frame of a packed payload (trailing zeros truncated, >= 1 byte kept)."""
-    payload = payload.rstrip(b"\x00") or b"\x00"
-    body = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)[1:] + payload
-    crc = _crc16(_CRC_EXTRA_BYTE[msgid], _crc16(body))
-    return b"\xfd" + body + bytes((crc & 0xFF, crc >> 8))
+_HIL_FRAMER = Framer(_HIL)
 
 
 @dataclass
@@ -228,29 +215,27 @@ class SimLink:
         n = len(data)
         pos = 0
         imu = att = lpos = None
-        mv = memoryview(data)
         while pos < n:
-            if data[pos] != _MAGIC_V2 or n - pos < 12:
+            if data[pos] != MAGIC_V2 or n - pos < 12:
                 self.stats.malformed += 1  # MAVLink 1, garbage or a cut frame: the rest is unusable
                 break
             plen = data[pos + 1]
-            end = pos + 12 + plen + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
+            end = pos + 12 + plen + (SIGNATURE_LEN if data[pos + 2] & IFLAG_SIGNED else 0)
             if end > n:
                 self.stats.malformed += 1
                 break
             msgid = data[pos + 7] | (data[pos + 8] << 8) | (data[pos + 9] << 16)
-            extra = _CRC_EXTRA_BYTE.get(msgid)
-            crc_at = pos + 10 + plen
-            if extra is None or _crc16(extra, _crc16(mv[pos + 1 : crc_at])) != data[crc_at] | (data[crc_at + 1] << 8):
+            extra = CRC_EXTRA.get(msgid)
+            if extra is None or not frame_ok(data, pos, plen, extra):
                 self.stats.malformed += 1
                 pos = end
                 continue
             if msgid == 105:
-                imu = _payload(data, pos + 10, plen, _IMU.unpacker)
+                imu = unpack_payload(data, pos + 10, plen, _IMU.unpacker)
             elif msgid == 30:
-                att = _payload(data, pos + 10, plen, _ATT.unpacker)
+                att = unpack_payload(data, pos + 10, plen, _ATT.unpacker)
             elif msgid == 32:
-                lpos = _payload(data, pos + 10, plen, _LPOS.unpacker)
+                lpos = unpack_payload(data, pos + 10, plen, _LPOS.unpacker)
             else:
                 self._other(bytearray(data[pos:end]))
             pos = end
@@ -300,10 +285,10 @@ class SimLink:
         for i in range(4):
             v = float(w[i]) * inv
             c[i] = 0.0 if v != v else (0.0 if v < 0.0 else (1.0 if v > 1.0 else v))  # NaN -> rotor off
-        payload = _HIL.unpacker.pack(
-            time_usec, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP, *c, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        )
-        frame = frame_v2(_HIL.id, payload, self._next_seq(), self.sysid, 1)
+        frame = _HIL_FRAMER.frame(
+            self._next_seq(), self.sysid, 1,
+            time_usec, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP, *c, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
+        )  # fmt: skip
         self._answered_usec = time_usec
         self._last_answer = frame
         self.stats.answers += 1
@@ -398,14 +383,6 @@ def _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, 
     out[9], out[10], out[11] = phi, theta, psi
     out[12], out[13], out[14] = gx, -gy, -gz
     return out
-
-
-def _payload(data: bytes, start: int, plen: int, unpacker: struct.Struct) -> tuple:
-    """Unpack a MAVLink 2 payload, restoring the trailing zeros the sender truncated."""
-    size = unpacker.size
-    if plen >= size:
-        return unpacker.unpack_from(data, start)
-    return unpacker.unpack(data[start : start + plen] + bytes(size - plen))
 
 
 def _param_name(raw) -> str:

@@ -96,6 +96,8 @@ class Estimate:
     """Euler angles (phi, theta, psi), rad."""
     nu: np.ndarray
     """Body rates (p, q, r), rad/s."""
+    t_us: int | None = None
+    """The same simulated time in whole microseconds, when the source has it (the simulator link)."""
 
 
 @dataclass(frozen=True)
@@ -340,6 +342,8 @@ class FlightController:
         self._offboard_wall = -math.inf
         self._offboard_sim = -math.inf
         self._psi_hold = 0.0
+        self._epoch_us: int | None = None
+        self._last_t_us: int | None = None
 
     # ----------------------------------------------------------------- configuration
 
@@ -378,6 +382,7 @@ class FlightController:
             if reason:
                 return CommandResult(MAV_RESULT_DENIED, f"Arming denied: {reason}")
         self.armed = True
+        self._restart_flight_clock()
         self._armed_at = self.estimate.t if self.estimate else 0.0
         self._pd.reset()
         self._event("armed", text="armed")
@@ -544,6 +549,7 @@ class FlightController:
 
     def step(self, est: Estimate, wall_time: float | None = None) -> np.ndarray:
         """One control step at est.t; returns the rotor-speed commands, rad/s."""
+        est = self._on_flight_clock(est)
         dt = 0.004 if self._t_prev is None else max(est.t - self._t_prev, 1e-6)
         self._t_prev = est.t
         self.estimate = est
@@ -578,6 +584,34 @@ class FlightController:
         return ned_from_model(self._ref_pos)
 
     # ----------------------------------------------------------------- internals
+
+    def _on_flight_clock(self, est: Estimate) -> Estimate:
+        """The estimate with its time counted from the last arming, in exact microseconds.
+
+        A ground station's arm command lands on whichever control step the wall clock lets it;
+        counting the flight's times from there, as integer microseconds, makes the flight after
+        arming the same bit for bit whenever it starts (at any speed-up), not just the same to
+        rounding, which a chaotic closed loop would amplify.
+        """
+        if est.t_us is None:
+            return est
+        self._last_t_us = est.t_us
+        if self._epoch_us is None:
+            self._epoch_us = est.t_us
+        return Estimate((est.t_us - self._epoch_us) * 1e-6, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t_us)
+
+    def _restart_flight_clock(self) -> None:
+        """Arming: flight time restarts at 0 on the last state's step (times kept so far are moved along)."""
+        if self._last_t_us is None or self._epoch_us is None:
+            return
+        shift = (self._last_t_us - self._epoch_us) * 1e-6
+        self._epoch_us = self._last_t_us
+        self._offboard_sim -= shift
+        if self._t_prev is not None:
+            self._t_prev -= shift
+        if self.estimate is not None:
+            e = self.estimate
+            self.estimate = Estimate(0.0, e.xi, e.xi_dot, e.xi_ddot, e.eta, e.nu, e.t_us)
 
     def _advance(self, est: Estimate) -> None:
         self._update_landed_state(est)

@@ -250,7 +250,7 @@ class SimLink:
         """The model-frame estimate (x N, y W, z up) from the MAVLink NED/FRD fields."""
         v = _model_state(imu[1], imu[2], imu[3], imu[4], imu[5], imu[6], att[1], att[2], att[3],
                          lpos[1], lpos[2], lpos[3], lpos[4], lpos[5], lpos[6], self.g)  # fmt: skip
-        return Estimate(imu[0] * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15])
+        return Estimate(imu[0] * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], imu[0])
 
     def _other(self, frame: bytearray) -> None:
         try:

@@ -344,6 +344,7 @@ class FlightController:
         self._psi_hold = 0.0
         self._epoch_us: int | None = None
         self._last_t_us: int | None = None
+        self._armed_wall: float | None = None
 
     # ----------------------------------------------------------------- configuration
 
@@ -384,6 +385,7 @@ class FlightController:
         self.armed = True
         self._restart_flight_clock()
         self._armed_at = self.estimate.t if self.estimate else 0.0
+        self._armed_wall: float | None = None
         self._pd.reset()
         self._event("armed", text="armed")
         if self.mode is FlightMode.MISSION and self._mission_ready():
@@ -562,7 +564,7 @@ class FlightController:
         if not self.armed:
             return np.zeros(4)
         if self._task is None:
-            self._ground_idle_timeout(est)
+            self._ground_idle_timeout(est, wall_time)
             return np.full(4, self.settings.idle_speed)
         ref = self._task.reference(est.t)
         if isinstance(self._task, _Offboard):
@@ -657,10 +659,19 @@ class FlightController:
         if self.mode is FlightMode.MISSION and self.mission_state is MissionState.ACTIVE:
             self._item_finished()
 
-    def _ground_idle_timeout(self, est: Estimate) -> None:
+    def _ground_idle_timeout(self, est: Estimate, wall_time: float | None) -> None:
         if self._landed_at is not None and est.t - self._landed_at >= self.settings.disarm_land_delay:
             self._disarm("auto-disarmed after landing")
-        elif self._landed_at is None and est.t - self._armed_at >= self.settings.disarm_preflight_delay:
+            return
+        if self._landed_at is not None:
+            return
+        if self._armed_wall is None:
+            self._armed_wall = wall_time
+        delay = self.settings.disarm_preflight_delay
+        # A person arms, then clicks Start: at a speed-up of 20 ten simulated seconds are half a
+        # wall second, so the wall clock must agree before an idle vehicle disarms itself.
+        wall_idle = wall_time is None or self._armed_wall is None or wall_time - self._armed_wall >= delay
+        if est.t - self._armed_at >= delay and wall_idle:
             self._disarm("auto-disarmed: no take-off after arming")
 
     def _disarm(self, why: str) -> None:

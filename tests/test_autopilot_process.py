@@ -61,7 +61,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
 READY_TIMEOUT_S = 150.0
 """Wall seconds for a SITL + autopilot pair to be flying-ready (numba compiles on a cold cache)."""
-HEALTHY = SENSORS_PRESENT  # every present sensor healthy, PREARM_CHECK included
+HEALTHY = SENSORS_PRESENT | mavlink.MAV_SYS_STATUS_GEOFENCE  # every present sensor healthy, PREARM_CHECK
+# included; GEOFENCE in health only (no fence, so no breach: MAVProxy's fence module reads the bit)
 SENSOR_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS)  # fmt: skip
 PX4_HOLD = px4_custom_mode(4, 3)
@@ -415,7 +416,7 @@ def test_health_bits_follow_simulator_and_home():
     fc, tel, rec = _fly_telemetry(1.0, healthy=lambda: healthy[0], home=None)
     status = tel.sys_status()
     assert status.onboard_control_sensors_present == status.onboard_control_sensors_enabled == 304151599
-    assert status.onboard_control_sensors_health == mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+    assert status.onboard_control_sensors_health == mavlink.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink.MAV_SYS_STATUS_GEOFENCE
     assert tel.heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
     healthy[0] = True
     bits = tel.sys_status().onboard_control_sensors_health
@@ -814,7 +815,7 @@ def test_health_home_and_position_once_ready(vehicle):
     samples = vehicle.collect(3.0)
     last = {m.get_type(): m for _, m in samples}
     status = last["SYS_STATUS"]
-    assert status.onboard_control_sensors_present == status.onboard_control_sensors_enabled == HEALTHY
+    assert status.onboard_control_sensors_present == status.onboard_control_sensors_enabled == SENSORS_PRESENT
     assert status.onboard_control_sensors_health == HEALTHY  # MAVSDK: gyro, accel, mag, GPS, armable
     assert status.voltage_battery == 16800 and status.battery_remaining == 100
     home = last["HOME_POSITION"]
@@ -869,7 +870,7 @@ def test_simulator_loss_and_recovery(tmp_path):
         hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT", 60, "HEARTBEAT without a simulator")
         assert hb.system_status == mavlink.MAV_STATE_CRITICAL and hb.get_srcSystem() == k + 1
         status = gcs.wait(lambda m: m.get_type() == "SYS_STATUS", 5, "SYS_STATUS without a simulator")
-        assert status.onboard_control_sensors_present == HEALTHY
+        assert status.onboard_control_sensors_present == SENSORS_PRESENT
         assert status.onboard_control_sensors_health & (SENSOR_BITS | mavlink.MAV_SYS_STATUS_PREARM_CHECK) == 0
         # 2. Simulator up.
         sitl = start_sitl(k, tmp_path, "1")

@@ -80,6 +80,8 @@ _GPS = M.MAV_SYS_STATUS_SENSOR_GPS
 _PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
 _ALWAYS_HEALTHY = M.MAV_SYS_STATUS_SENSOR_BATTERY
 _NEEDS_SIM = SENSORS_PRESENT & ~(_GPS | _PREARM | _ALWAYS_HEALTHY)
+_NO_FENCE_BREACH = M.MAV_SYS_STATUS_GEOFENCE
+"""Health only (no fence is present or enabled): MAVProxy's fence module reads a clear health bit as a breach."""
 
 # MISSION_CURRENT.mission_mode (common.xml; no enum in pymavlink 2.4.50): 1 in mission mode, 2 suspended.
 _MISSION_MODE_MISSION, _MISSION_MODE_SUSPENDED = 1, 2
@@ -410,7 +412,7 @@ class Telemetry:
 
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
-        health = _ALWAYS_HEALTHY
+        health = _ALWAYS_HEALTHY | _NO_FENCE_BREACH
         if self._sim_healthy():
             health |= _NEEDS_SIM
             if self.flight.home is not None:

@@ -345,6 +345,7 @@ class FlightController:
         self._epoch_us: int | None = None
         self._last_t_us: int | None = None
         self._armed_wall: float | None = None
+        self._takeoff_target: float | None = None
 
     # ----------------------------------------------------------------- configuration
 
@@ -385,7 +386,7 @@ class FlightController:
         self.armed = True
         self._restart_flight_clock()
         self._armed_at = self.estimate.t if self.estimate else 0.0
-        self._armed_wall: float | None = None
+        self._armed_wall = None
         self._pd.reset()
         self._event("armed", text="armed")
         if self.mode is FlightMode.MISSION and self._mission_ready():
@@ -430,8 +431,6 @@ class FlightController:
         if mode is FlightMode.OFFBOARD:
             return self._enter_offboard()
         return CommandResult(MAV_RESULT_DENIED, f"mode {mode} not supported")
-
-    _takeoff_target: float | None = None
 
     def takeoff(self, alt_rel: float | None) -> CommandResult:
         alt = self.settings.takeoff_alt if alt_rel is None or not math.isfinite(alt_rel) else float(alt_rel)

@@ -26,6 +26,7 @@ import csv
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -502,7 +503,13 @@ def fly_mission(
     (None: silent). Raises FlyError (or ValueError for bad arguments) when the flight cannot be
     set up; a flight that does not finish returns a summary with ``completed=False``.
     """
-    say = log or (lambda _text: None)
+    say_lock = threading.Lock()  # the ground station's receiver thread reports STATUSTEXTs too
+
+    def say(text: str) -> None:
+        if log is not None:
+            with say_lock:
+                log(text)
+
     mission_path = Path(mission_path)
     items = load_mission(mission_path)  # ValueError with file and line
     if not items:

@@ -250,6 +250,7 @@ class AutopilotApp:
         self.params.notify(name)
 
     def _sim_health(self, healthy: bool) -> None:
+        self.flight.sim_healthy = healthy
         self.telemetry.sim_health_changed(healthy)
 
     def _mission_changed(self, mission: Any) -> None:

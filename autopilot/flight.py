@@ -346,6 +346,15 @@ class FlightController:
         self._last_t_us: int | None = None
         self._armed_wall: float | None = None
         self._takeoff_target: float | None = None
+        self._speed_override = False  # a DO_CHANGE_SPEED is in force (else the cruise speed parameter)
+        self._climb_speed = self.settings.climb_speed
+        self._descent_speed = self.settings.descent_speed
+        self._wall_now: float | None = None
+        self.sim_healthy = True
+        """False while the simulator link is down (set by the app): no arming on a stale estimate."""
+        self.saturations = 0
+        """Control steps whose thrust and torques the rotors could not all deliver (Eq. 24 infeasible)."""
+        self._saturation_told = -math.inf
 
     # ----------------------------------------------------------------- configuration
 
@@ -355,6 +364,14 @@ class FlightController:
         self.settings = settings
         if gains_changed:
             self._pd = IntegratedPD(settings.gains)
+        if not self._speed_override:
+            self._reset_speeds()
+
+    def _reset_speeds(self) -> None:
+        """Back to the parameters' speeds (a mission start, a mode change, -2 in DO_CHANGE_SPEED)."""
+        s = self.settings
+        self._speed, self._climb_speed, self._descent_speed = s.cruise_speed, s.climb_speed, s.descent_speed
+        self._speed_override = False
 
     def set_home(self, origin: GeoOrigin) -> None:
         if origin != self.home:
@@ -436,6 +453,8 @@ class FlightController:
         alt = self.settings.takeoff_alt if alt_rel is None or not math.isfinite(alt_rel) else float(alt_rel)
         if alt <= 0.2:
             return CommandResult(MAV_RESULT_DENIED, f"Takeoff denied: altitude {alt:.2f} m is too low")
+        if self._flying() and self.landed_state is not LandedState.ON_GROUND:
+            return CommandResult(MAV_RESULT_DENIED, "Takeoff denied: already flying")
         self._takeoff_target = alt
         self._set_mode(FlightMode.TAKEOFF)
         if self.armed:
@@ -500,11 +519,12 @@ class FlightController:
         if not math.isfinite(speed):
             return CommandResult(MAV_RESULT_DENIED, "speed must be a number")
         if speed < 0:
-            self._speed = self.settings.cruise_speed
+            self._reset_speeds()
         elif speed == 0:
             return CommandResult(MAV_RESULT_DENIED, "speed 0 would never arrive")
         else:
             self._speed = min(speed, self.settings.max_speed)
+            self._speed_override = True
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def reposition(self, pos_ned, yaw: float | None = None, speed: float | None = None) -> CommandResult:
@@ -539,6 +559,11 @@ class FlightController:
     def _enter_offboard(self) -> CommandResult:
         if self._offboard is None:
             return CommandResult(MAV_RESULT_DENIED, "Offboard denied: no setpoint received yet")
+        timeout = self.settings.offboard_loss_timeout
+        sim_age = (self.estimate.t if self.estimate is not None else 0.0) - self._offboard_sim
+        wall_age = math.inf if self._wall_now is None else self._wall_now - self._offboard_wall
+        if sim_age > timeout and wall_age > timeout:
+            return CommandResult(MAV_RESULT_DENIED, "Offboard denied: setpoints are not streaming (send them first)")
         self._set_mode(FlightMode.OFFBOARD)
         if self._flying():
             self._offboard._t_last = None
@@ -551,6 +576,7 @@ class FlightController:
     def step(self, est: Estimate, wall_time: float | None = None) -> np.ndarray:
         """One control step at est.t; returns the rotor-speed commands, rad/s."""
         est = self._on_flight_clock(est)
+        self._wall_now = wall_time
         dt = 0.004 if self._t_prev is None else max(est.t - self._t_prev, 1e-6)
         self._t_prev = est.t
         self.estimate = est
@@ -573,7 +599,19 @@ class FlightController:
             ref.psi, 0.0, self.settings.vehicle,
         )  # fmt: skip
         self._ref_pos = ref.pos
-        return allocate(out.T, out.tau, self.settings.vehicle).w
+        alloc = allocate(out.T, out.tau, self.settings.vehicle)
+        if alloc.saturated:
+            self._saturated(est.t, alloc)
+        return alloc.w
+
+    def _saturated(self, t: float, alloc) -> None:
+        """Count it, and tell the operator at most every 10 s (ERRATA: the paper's missing "best feasible torques")."""
+        self.saturations += 1
+        if t - self._saturation_told >= 10.0:
+            self._saturation_told = t
+            given_up = "thrust" if alloc.thrust_clipped else ("roll/pitch" if alloc.roll_pitch_scale < 1.0 else "yaw")
+            self._event("statustext", severity=MAV_SEVERITY_WARNING,
+                        text=f"Rotors saturated: {given_up} reduced (yaw {alloc.yaw_scale:.0%}, roll/pitch {alloc.roll_pitch_scale:.0%})")  # fmt: skip
 
     @property
     def setpoint_ned(self) -> np.ndarray | None:
@@ -700,7 +738,7 @@ class FlightController:
                 self._hold_here()
 
     def _prearm_failure(self) -> str:
-        if self.estimate is None:
+        if self.estimate is None or not self.sim_healthy:
             return "no state from the simulator"
         if self.home is None:
             return "home position not known"
@@ -737,7 +775,7 @@ class FlightController:
             v_max, a_max = v_xy, s.acc_horizontal
         else:
             u = np.abs(delta) / dist
-            vz_limit = s.climb_speed if delta[2] > 0 else s.descent_speed
+            vz_limit = self._climb_speed if delta[2] > 0 else self._descent_speed
             # The leg is straight: the speed along it is limited by the tightest axis.
             v_max = min(v_xy / max(math.hypot(u[0], u[1]), 1e-9), vz_limit / max(u[2], 1e-9))
             a_max = min(s.acc_horizontal / max(math.hypot(u[0], u[1]), 1e-9), s.acc_vertical / max(u[2], 1e-9))
@@ -785,6 +823,8 @@ class FlightController:
         return self.mission is not None and len(self.mission.items) > 0
 
     def _start_mission_items(self, seq: int = 0) -> None:
+        if seq == 0:
+            self._reset_speeds()
         self._landed_at = None
         self._pd.reset()
         self.mission_state = MissionState.ACTIVE
@@ -793,19 +833,26 @@ class FlightController:
     def _start_item(self, seq: int) -> None:
         """Begin mission item seq; non-navigation items complete at once."""
         items = self.mission.items
+        # DO items complete at once; a cycle of DO_JUMPs with no navigation item between them would
+        # never let the step return. More than this many in a row is such a cycle.
+        budget = 2 * len(items) + 2 + sum(max(int(i.param2), 0) for i in items if i.command == CMD_DO_JUMP)
         while True:
             if seq >= len(items):
                 self._mission_complete()
+                return
+            budget -= 1
+            if budget < 0:
+                self._event("statustext", severity=MAV_SEVERITY_WARNING, text="Mission stopped: DO_JUMP loop without a navigation item")
+                self.mission_state = MissionState.COMPLETE
+                if self._flying():
+                    self._hold_here()
                 return
             self.mission_seq = seq
             self.mission_state = MissionState.ACTIVE
             self._event("mission_current", seq=seq)
             item = items[seq]
             if item.command == CMD_DO_CHANGE_SPEED:
-                if item.param2 > 0:
-                    self._speed = min(item.param2, self.settings.max_speed)
-                elif item.param2 == -2:
-                    self._speed = self.settings.cruise_speed
+                self._change_speed(int(item.param1), item.param2)
                 self._event("item_reached", seq=seq)
                 seq += 1
                 continue
@@ -823,6 +870,20 @@ class FlightController:
             self._plan = self._item_plan(item)
             self._next_plan_step()
             return
+
+    def _change_speed(self, kind: int, speed: float) -> None:
+        """DO_CHANGE_SPEED: kind 0/1 air/ground (horizontal), 2 climb, 3 descent; -1 no change, -2 default."""
+        if speed == -2:
+            self._reset_speeds()
+        elif speed > 0:
+            s = self.settings
+            if kind == 2:
+                self._climb_speed = min(speed, s.climb_speed)  # MPC_Z_VEL_MAX_UP is the limit
+            elif kind == 3:
+                self._descent_speed = min(speed, s.descent_speed)
+            else:
+                self._speed = min(speed, s.max_speed)
+            self._speed_override = True
 
     def _item_plan(self, item: MissionItem) -> list:
         """The steps that fly one navigation item, from where the vehicle is now."""

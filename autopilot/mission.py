@@ -282,6 +282,10 @@ def _means_here(item: MissionItem) -> bool:
     return item.frame in _GLOBAL_FRAMES and item.x == 0 and item.y == 0
 
 
+ALTITUDE_LIMIT = 10_000.0
+"""Largest |altitude| (m, in the item's frame) accepted: beyond it a number is a mistake, not a flight."""
+
+
 def _check_position(item: MissionItem) -> tuple[int, str]:
     if _means_here(item):
         return ACCEPTED, ""
@@ -339,6 +343,8 @@ def check_item(item: MissionItem) -> tuple[int, str]:
         if cmd != CMD_NAV_LAND:  # LAND descends to touchdown; its altitude is not used
             if math.isnan(item.z):
                 return mavlink.MAV_MISSION_INVALID_PARAM7, "altitude is NaN"
+            if not -ALTITUDE_LIMIT <= item.z <= ALTITUDE_LIMIT:
+                return mavlink.MAV_MISSION_INVALID_PARAM7, f"altitude {item.z} m is out of range (+-{ALTITUDE_LIMIT:g} m)"
             if cmd == CMD_NAV_TAKEOFF:
                 climbs = item.z > 0 if item.frame in _RELATIVE_FRAMES else (
                     item.z < 0 if item.frame == FRAME_LOCAL_NED else True)
@@ -379,7 +385,29 @@ def check_mission(items: Iterable[MissionItem]) -> tuple[int, int, str]:
         if item.command == CMD_DO_JUMP and item.param1 >= len(items):
             reason = f"DO_JUMP to {int(item.param1)}, mission has {len(items)} items"
             return mavlink.MAV_MISSION_INVALID_PARAM1, i, reason
+    loop = _jump_loop(items)
+    if loop >= 0:
+        return mavlink.MAV_MISSION_INVALID_PARAM1, loop, f"DO_JUMP {loop} starts a loop with no navigation item in it"
     return ACCEPTED, -1, ""
+
+
+def _jump_loop(items: tuple[MissionItem, ...]) -> int:
+    """The seq of a DO_JUMP that can come back to itself through DO items only, else -1.
+
+    Such a loop would run forever without the vehicle moving; with a navigation item in it, it is a
+    patrol (a DO_JUMP with repeat -1 is one).
+    """
+    for start, item in enumerate(items):
+        if item.command != CMD_DO_JUMP:
+            continue
+        seen, seq = set(), int(item.param1)
+        while 0 <= seq < len(items) and items[seq].command not in POSITIONAL_COMMANDS and seq not in seen:
+            seen.add(seq)
+            if seq == start:
+                return start
+            nxt = items[seq]
+            seq = int(nxt.param1) if nxt.command == CMD_DO_JUMP else seq + 1
+    return -1
 
 
 def validate_mission(mission: Mission | Iterable[MissionItem]) -> int:

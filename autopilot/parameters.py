@@ -9,9 +9,10 @@ work), a few PX4 parameters that ground stations read but this autopilot does no
 simulator's ``SIM_*`` disturbances (owned here, relayed to the SITL by the application).
 
 Which gains fly: every automatic mode uses the mission controller (``MC_*``, built by
-``mission_gains()`` into ``FlightSettings.gains``). ``STB_*`` and ``TRK_*`` hold the paper's
-Tables 2 and 3 for reproducing Sections 4 and 5.2 (``stabilization_gains()``,
-``paper_tracking_gains()``); changing them does not change a mission flight.
+``mission_gains()`` into ``FlightSettings.gains``). ``STB_*`` and ``TRK_*`` show the paper's
+Tables 2 and 3 to a ground station, for reference (``stabilization_gains()``,
+``paper_tracking_gains()`` build them); nothing flies with them: the paper's experiments run
+in-process (``quad-sim reproduce``, with the tables' values), and a mission flight uses ``MC_*``.
 
 Values are kept in SI units as the table states them (speeds in m/s, times in s; MC_TILT_MAX
 is in degrees at the MAVLink edge, like PX4's tilt parameters, and converted to radians in
@@ -198,7 +199,9 @@ _VEH = (
     ParamDef("VEH_K", _T1.k, REAL32, 1e-9, 1e-3, "N s^2", "Lift constant k (Table 1)", "VEH"),
     ParamDef("VEH_B", _T1.b, REAL32, 1e-11, 1e-4, "N m s^2", "Rotor drag constant b (Table 1)", "VEH"),
     ParamDef("VEH_L", _T1.l, REAL32, 0.02, 5.0, "m", "Arm length l (Table 1)", "VEH"),
-    ParamDef("VEH_WMAX", _T1.w_max, REAL32, 50.0, 20000.0, "rad/s", "Maximum rotor speed w_max", "VEH"),
+    ParamDef("VEH_WMAX", _T1.w_max, REAL32, 50.0, 20000.0, "rad/s",
+             "Maximum rotor speed w_max (read-only: the simulator link scales commands by it on both sides)", "VEH",
+             read_only=True),
     ParamDef("VEH_AX", _T1.Ax, REAL32, 0.0, 20.0, "kg/s", "Drag coefficient A_x (Table 1, Eq. 21)", "VEH"),
     ParamDef("VEH_AY", _T1.Ay, REAL32, 0.0, 20.0, "kg/s", "Drag coefficient A_y (Table 1, Eq. 21)", "VEH"),
     ParamDef("VEH_AZ", _T1.Az, REAL32, 0.0, 20.0, "kg/s", "Drag coefficient A_z (Table 1, Eq. 21)", "VEH"),

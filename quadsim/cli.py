@@ -84,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Start the simulator and the autopilot of one vehicle; Ctrl-C stops both.")
     _add_vehicle_options(run, 1.0, 0)
     run.add_argument("--state-dir", type=Path, default=None,
-                     help="the autopilot's persistent parameters and mission (default state/instance-N)")
+                     help="the autopilot's persistent parameters and mission (default: quad-autopilot's, "
+                          "$XDG_STATE_HOME or ~/.local/state, then quadsim/vehicle-{N+1})")
     run.add_argument("--out", action="append", default=[], metavar="CONN",
                      help="extra autopilot link, a pymavlink connection string (udpout:HOST:PORT, udpin:..., tcpin:...); "
                           "may repeat")
@@ -133,9 +134,10 @@ def _install_signal_handlers() -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from autopilot.app import default_state_dir
     from quadsim.launcher import VehicleProcesses, VehicleStartError
 
-    state_dir = args.state_dir if args.state_dir is not None else Path("state") / f"instance-{args.instance}"
+    state_dir = args.state_dir if args.state_dir is not None else default_state_dir(args.instance)
 
     def on_text(t: float, severity: int, text: str) -> None:
         print(f"[{t:8.1f} s] vehicle: {text}", flush=True)

@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from sitl.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND, ENV_SIZE
 from sitl.params import VehicleParams
@@ -120,6 +121,8 @@ SIM_PARAM_BY_NAME: dict[str, SimParamDef] = {d.name: d for d in SIM_PARAMS}
 _PLANT_PARAMS = frozenset(
     {"SIM_PAYLOAD_KG", "SIM_THRUST_SCALE", "SIM_DRAG_SCALE", "SIM_YAWDRAG_SCL", "SIM_INERTIA_SCL"}
 )
+_WIND_PARAMS = frozenset({"SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_WIND_DIR_Z"})
+_ROTOR_PARAMS = frozenset({"SIM_ENGINE_FAIL", "SIM_ENGINE_MUL"})
 
 DRAWS_PER_STEP = 7
 """Standard normals each step consumes: 1 (u turbulence) + 2 (v) + 2 (w) + 2 (random force)."""
@@ -196,6 +199,10 @@ def _one_minus_cosine_mean(t0: float, t1: float, duration: float, amplitude: flo
     return 0.5 * amplitude * integral / (t1 - t0)
 
 
+# The turbulence arithmetic below runs every control period and is compiled (it was two thirds
+# of Environment.step in Python). Numba emits the same IEEE operations in the same order, with the
+# same libm exp/expm1/pow, as CPython, so the numbers are bit for bit those of the Python code.
+@njit(cache=True, error_model="numpy")
 def dryden_scales(h: float) -> tuple[float, float, float]:
     """(L_u, L_w, sigma_w / sigma_u) of the Dryden model at height h above ground (m); L in m.
 
@@ -213,6 +220,7 @@ def dryden_scales(h: float) -> tuple[float, float, float]:
     return L, L, 1.0
 
 
+@njit(cache=True, error_model="numpy")
 def _exp_integrals(h: float) -> tuple[float, float, float]:
     """(I0, I1, I2) with I_n = integral_0^h u^n e^{-2u} du, accurate also for tiny h."""
     if h < 1e-3:
@@ -231,6 +239,66 @@ def _exp_integrals(h: float) -> tuple[float, float, float]:
     return -0.5 * e, -p1 - (p1 + 0.25) * e, -p2 - (p2 + 0.25) * e
 
 
+@njit(cache=True, error_model="numpy")
+def _advance_first_order(x1: float, h: float, n0: float) -> float:
+    """The first-order (u) filter state after dt = h T: an exact Ornstein-Uhlenbeck step, variance stays 1."""
+    return math.exp(-h) * x1 + math.sqrt(-math.expm1(-2.0 * h)) * n0
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_second_order(x1: float, x2: float, h: float, n0: float, n1: float) -> tuple[float, float]:
+    """The second-order (v, w) filter states after dt = h T with two standard normals.
+
+    x1' = (-x1 + sqrt(T) w) / T, x2' = (x1 - x2) / T, y = sqrt(3) x1 + (1 - sqrt(3)) x2:
+    transition [[a, 0], [h a, a]], noise covariance I_n integrals (Van Loan, closed form).
+    """
+    a = math.exp(-h)
+    q11, q12, q22 = _exp_integrals(h)
+    l11 = math.sqrt(q11)
+    l21 = q12 / l11
+    l22 = math.sqrt(max(q22 - l21 * l21, 0.0))
+    return a * x1 + l11 * n0, a * (h * x1 + x2) + l21 * n0 + l22 * n1
+
+
+_SQRT3 = math.sqrt(3.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _second_order_output(x1: float, x2: float) -> float:
+    return _SQRT3 * x1 + (1.0 - _SQRT3) * x2
+
+
+TURB_U, TURB_V1, TURB_V2, TURB_W1, TURB_W2 = 0, 1, 2, 3, 4
+"""Layout of the Dryden filter states array: u (first order), then (x1, x2) of v and of w."""
+
+
+@njit(cache=True, error_model="numpy")
+def _turbulence_step(s, noise, xi, xi_dot, alt0, mean_x, mean_y, mean_z, dt, sigma_u, ex, ey):
+    """Dryden turbulence (model frame) held over one step of dt, then the filters advanced by dt.
+
+    s: the filter states (TURB_U, TURB_V1, TURB_V2, TURB_W1, TURB_W2), updated in place; noise:
+    the step's standard normals (turbulence uses the first five); xi, xi_dot: position and
+    velocity, model frame; alt0: height of the model origin above the ground, m; mean_*: mean
+    wind, m/s; (ex, ey): unit vector the wind blows toward (the u axis). Returns (turbulence x,
+    y, z in m/s, T_u, T_w, V). See ``Environment._turbulence`` for the model.
+    """
+    L_u, L_w, ratio = dryden_scales(xi[2] + alt0)
+    rx, ry, rz = xi_dot[0] - mean_x, xi_dot[1] - mean_y, xi_dot[2] - mean_z
+    V = math.sqrt(rx * rx + ry * ry + rz * rz)
+    V = V if V > V_MIN and math.isfinite(V) else V_MIN
+    T_u, T_w = L_u / V, L_w / V
+    sigma_w = sigma_u * ratio
+    u = s[TURB_U]
+    lat = _second_order_output(s[TURB_V1], s[TURB_V2])
+    w = _second_order_output(s[TURB_W1], s[TURB_W2])
+    tx, ty, tz = sigma_u * (u * ex - lat * ey), sigma_u * (u * ey + lat * ex), sigma_w * w
+    h_u, h_w = dt / T_u, dt / T_w
+    s[TURB_U] = _advance_first_order(s[TURB_U], h_u, noise[0])
+    s[TURB_V1], s[TURB_V2] = _advance_second_order(s[TURB_V1], s[TURB_V2], h_u, noise[1], noise[2])  # L_v = L_u
+    s[TURB_W1], s[TURB_W2] = _advance_second_order(s[TURB_W1], s[TURB_W2], h_w, noise[3], noise[4])
+    return tx, ty, tz, T_u, T_w, V
+
+
 class _DrydenComponent:
     """One Dryden turbulence component with unit variance, discretised exactly (zero-order hold).
 
@@ -240,8 +308,6 @@ class _DrydenComponent:
     does not depend on T, so T (height, airspeed) may change every step without a transient,
     and the state starts stationary, so there is no warm-up.
     """
-
-    _SQRT3 = math.sqrt(3.0)
 
     def __init__(self, second_order: bool, n0: float, n1: float) -> None:
         self.second_order = second_order
@@ -254,25 +320,15 @@ class _DrydenComponent:
 
     def output(self) -> float:
         if self.second_order:
-            return self._SQRT3 * self.x1 + (1.0 - self._SQRT3) * self.x2
+            return _second_order_output(self.x1, self.x2)
         return self.x1
 
     def advance(self, h: float, n0: float, n1: float) -> None:
         """Advance by dt = h T with two standard normals (n1 unused by the first-order filter)."""
-        a = math.exp(-h)
-        if not self.second_order:
-            # Exact Ornstein-Uhlenbeck step: variance stays 1.
-            self.x1 = a * self.x1 + math.sqrt(-math.expm1(-2.0 * h)) * n0
-            return
-        # x1' = (-x1 + sqrt(T) w) / T, x2' = (x1 - x2) / T, y = sqrt(3) x1 + (1 - sqrt(3)) x2:
-        # transition [[a, 0], [h a, a]], noise covariance I_n integrals (Van Loan, closed form).
-        q11, q12, q22 = _exp_integrals(h)
-        l11 = math.sqrt(q11)
-        l21 = q12 / l11
-        l22 = math.sqrt(max(q22 - l21 * l21, 0.0))
-        x1, x2 = self.x1, self.x2
-        self.x1 = a * x1 + l11 * n0
-        self.x2 = a * (h * x1 + x2) + l21 * n0 + l22 * n1
+        if self.second_order:
+            self.x1, self.x2 = _advance_second_order(self.x1, self.x2, h, n0, n1)
+        else:
+            self.x1 = _advance_first_order(self.x1, h, n0)
 
 
 @dataclass(frozen=True)
@@ -336,9 +392,9 @@ class Environment:
         self._now = 0.0
         self._changes: list[tuple[str, float]] = []
         n = rng.standard_normal(5)
-        self._turb_u = _DrydenComponent(False, n[0], 0.0)
-        self._turb_v = _DrydenComponent(True, n[1], n[2])
-        self._turb_w = _DrydenComponent(True, n[3], n[4])
+        u, v, w = _DrydenComponent(False, n[0], 0.0), _DrydenComponent(True, n[1], n[2]), _DrydenComponent(True, n[3], n[4])
+        self._turb = np.array([u.x1, v.x1, v.x2, w.x1, w.x2])  # TURB_* layout, advanced by _turbulence_step
+        self._noise = np.empty(DRAWS_PER_STEP)  # each step's draws, filled in place
         self._force_rnd = (0.0, 0.0)  # unit-variance sample, scaled by SIM_FORCE_RND when used
         self._force_next = 0.0  # sim time of the next resample
         self._shove: _Window | None = None
@@ -348,6 +404,9 @@ class Environment:
         self._plant = base_params
         self._plant_version = 0
         self._last: tuple | None = None  # raw parts of the last step, turned into EnvComponents on demand
+        # Functions of the parameters alone, derived when a parameter changes instead of every step.
+        self._update_wind()
+        self._update_rotors()
 
     # ------------------------------------------------------------------ parameters
 
@@ -371,7 +430,11 @@ class Environment:
         elif name == "SIM_FORCE_TC":
             self._force_next = min(self._force_next, self._now)  # resample now on the new time grid
         self._values[name] = v
-        if name in _PLANT_PARAMS:
+        if name in _WIND_PARAMS:
+            self._update_wind()
+        elif name in _ROTOR_PARAMS:
+            self._update_rotors()
+        elif name in _PLANT_PARAMS:
             self._update_plant()
         return v
 
@@ -402,6 +465,17 @@ class Environment:
         self._gust = None  # a new schedule (or 0) replaces any pending or running gust
         self._gust_start = start if v != 0.0 else None
         return start if v != 0.0 else 0.0
+
+    def _update_wind(self) -> None:
+        v = self._values
+        self._steady = _wind_tuple(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"], v["SIM_WIND_DIR_Z"])
+        d = math.radians(v["SIM_WIND_DIR"])
+        # Unit vector the wind blows toward, model frame (x N, y W): the turbulence u axis (see _turbulence).
+        self._wind_axis = (-math.cos(d), math.sin(d))
+
+    def _update_rotors(self) -> None:
+        mask, mul = int(self._values["SIM_ENGINE_FAIL"]), self._values["SIM_ENGINE_MUL"]
+        self._rotor_mul = tuple(mul if mask & (1 << i) else 1.0 for i in range(4))
 
     # ------------------------------------------------------------------ plant
 
@@ -450,22 +524,27 @@ class Environment:
 
     # ------------------------------------------------------------------ stepping
 
-    def step(self, t: float, dt: float, xi: np.ndarray, xi_dot: np.ndarray, R: np.ndarray) -> np.ndarray:
+    def step(
+        self, t: float, dt: float, xi: np.ndarray, xi_dot: np.ndarray, R: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """The environment (E_* layout) to hold over sim time [t, t + dt).
 
         ``xi``, ``xi_dot``: position and velocity (model frame) at t; ``R``: body-to-inertial
         rotation at t (unused by the present disturbances, which act in the inertial frame
         or in body axes directly). Timed events (push, twist, gust) enter as their mean over the
         interval, so their impulse is exact whatever the step and wherever they start.
+        ``out``: a float64 array of ENV_SIZE to fill and return (the model's own ``env``, say)
+        instead of a new one.
         """
         if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"step needs finite t and dt > 0, got t={t!r}, dt={dt!r}")
         v = self._values
         t1 = t + dt
         self._now = t
-        noise = self._rng.standard_normal(DRAWS_PER_STEP).tolist()
+        noise = self._noise
+        self._rng.standard_normal(out=noise)  # the same draws as standard_normal(DRAWS_PER_STEP)
 
-        steady = _wind_tuple(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"], v["SIM_WIND_DIR_Z"])
+        steady = self._steady
         gust = self._gust_wind(t, t1)
         mean = (steady[0] + gust[0], steady[1] + gust[1], steady[2] + gust[2])
         turb, scales = self._turbulence(dt, xi, xi_dot, mean, noise)
@@ -492,20 +571,19 @@ class Environment:
 
         if t >= self._force_next - 1e-9:
             tc = v["SIM_FORCE_TC"]
-            self._force_rnd = (noise[5], noise[6])
+            self._force_rnd = (noise.item(5), noise.item(6))
             self._force_next = (math.floor(t / tc + 1e-9) + 1.0) * tc
         sigma_f = v["SIM_FORCE_RND"]
         rnd = (sigma_f * self._force_rnd[0], sigma_f * self._force_rnd[1], 0.0)
 
-        mask, mul = int(v["SIM_ENGINE_FAIL"]), v["SIM_ENGINE_MUL"]
-        env = np.array(
-            [
-                mean[0] + turb[0], mean[1] + turb[1], mean[2] + turb[2],
-                push[0] + rnd[0], push[1] + rnd[1], push[2] + rnd[2],
-                twist[0], twist[1], twist[2],
-                mul if mask & 1 else 1.0, mul if mask & 2 else 1.0, mul if mask & 4 else 1.0, mul if mask & 8 else 1.0,
-            ]
-        )
+        mul = self._rotor_mul
+        env = np.empty(ENV_SIZE) if out is None else out
+        env[:] = (
+            mean[0] + turb[0], mean[1] + turb[1], mean[2] + turb[2],
+            push[0] + rnd[0], push[1] + rnd[1], push[2] + rnd[2],
+            twist[0], twist[1], twist[2],
+            mul[0], mul[1], mul[2], mul[3],
+        )  # fmt: skip
         self._last = (t, steady, gust, turb, push, rnd, twist, scales)
         self._now = t1
         return env
@@ -539,19 +617,11 @@ class Environment:
         field), v horizontal across it, w vertical. Time scales T = L / V, V the airspeed
         relative to the mean wind (clamped to V_MIN), L from the height above ground.
         """
-        L_u, L_w, ratio = dryden_scales(float(xi[2]) + self._origin_alt_agl)
-        rx, ry, rz = float(xi_dot[0]) - mean[0], float(xi_dot[1]) - mean[1], float(xi_dot[2]) - mean[2]
-        V = math.sqrt(rx * rx + ry * ry + rz * rz)
-        V = V if V > V_MIN and math.isfinite(V) else V_MIN
-        T_u, T_w = L_u / V, L_w / V
-        sigma_u = self._values["SIM_WIND_TURB"]
-        sigma_w = sigma_u * ratio
-        u, lat, w = self._turb_u.output(), self._turb_v.output(), self._turb_w.output()
-        d = math.radians(self._values["SIM_WIND_DIR"])
-        # Unit vector the wind blows toward, model frame (x N, y W); the lateral axis 90 deg left of it.
-        ex, ey = -math.cos(d), math.sin(d)
-        turbulence = (sigma_u * (u * ex - lat * ey), sigma_u * (u * ey + lat * ex), sigma_w * w)
-        self._turb_u.advance(dt / T_u, noise[0], 0.0)
-        self._turb_v.advance(dt / T_u, noise[1], noise[2])  # L_v = L_u (MIL-F-8785C)
-        self._turb_w.advance(dt / T_w, noise[3], noise[4])
-        return turbulence, (T_u, T_w, V)
+        # The lateral axis is 90 deg left of the u axis; L_v = L_u (MIL-F-8785C). Advanced even when
+        # SIM_WIND_TURB = 0, so that turbulence switched on later continues the seed's sample path.
+        ex, ey = self._wind_axis
+        tx, ty, tz, T_u, T_w, V = _turbulence_step(
+            self._turb, noise, xi, xi_dot, self._origin_alt_agl, mean[0], mean[1], mean[2],
+            dt, self._values["SIM_WIND_TURB"], ex, ey,
+        )  # fmt: skip
+        return (tx, ty, tz), (T_u, T_w, V)

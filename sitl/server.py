@@ -273,6 +273,7 @@ class SimServer:
         self._w_max = self.model.params.w_max
         self._w_cmd = np.zeros(4)
         self._obs = np.zeros(OBS_SIZE)
+        self._obs_link = self._obs[:OBS_LINK]  # a view: what the state datagram carries, framed without a copy
         self._R = np.eye(3)
         self._steps = 0
         self._time_usec = 0
@@ -420,7 +421,8 @@ class SimServer:
         t = self._time_usec / 1e6
         if self.runner is not None and not self.runner.done:
             self._apply_scenario(t)
-        model.env = env.step(t, self._period_s, model.x[0:3], model.x[3:6], self._R)
+        x = model.x  # (a new array after a ground contact: take the views each period)
+        env.step(t, self._period_s, x[0:3], x[3:6], self._R, out=model.env)  # filled in place, no new array
         if env.plant_params_version != self._plant_version:
             self._plant_version = env.plant_params_version
             model.params = env.plant_params()
@@ -458,7 +460,7 @@ class SimServer:
         model = self.model
         # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
         _observe(model.x, model.derivative(), self._form, model.params.g, self._obs, self._R)
-        self._state_datagram = self.encoder.state(self._time_usec, self._obs[:OBS_LINK].tolist())
+        self._state_datagram = self.encoder.state(self._time_usec, self._obs_link)
         if self._log is not None:
             self._log.append(self._time_usec / 1e6, model.x, self._obs, model.w)
 

@@ -278,8 +278,8 @@ def test_do_set_mode_and_set_mode_message():
 def test_change_speed_and_mission_current():
     h = Harness()
     assert h.long(178, 1, 4.5, -1).result == OK
-    assert h.long(178, 1, -1).result == OK
-    assert h.long(178, 1, -2).result == OK  # no change: not forwarded
+    assert h.long(178, 1, -1).result == OK  # common.xml: -1 = no change, not forwarded
+    assert h.long(178, 1, -2).result == OK  # -2 = back to the default: set_speed(-1)
     assert h.long(178, 1, NAN).result == DENIED
     assert h.long(178, 2, 1.0).result == DENIED  # climb speed
     assert h.long(178, 1, -5).result == DENIED
@@ -287,7 +287,7 @@ def test_change_speed_and_mission_current():
     assert h.long(224, -1, 1).result == OK
     assert h.long(224, NAN).result == DENIED
     assert h.long(224, 1.5).result == DENIED
-    assert h.flight.calls == [("set_speed", 4.5), ("set_speed", -1.0), ("set_current_item", 3, False),
+    assert h.flight.calls == [("set_speed", 4.5), ("set_speed", -1.0), ("set_current_item", 3, False),  # -2 -> default
                               ("set_current_item", -1, True)]  # fmt: skip
 
 
@@ -439,3 +439,20 @@ def test_statustext_chunking():
     assert [(p.id, p.chunk_seq, len(p.text)) for p in parts] == [(9, 0, 50), (9, 1, 50), (9, 2, 20)]
     parts = [wire(m) for m in statustext(4, "y" * 100, chunk_id=3)]
     assert [len(p.text) for p in parts] == [50, 50, 0]  # an empty last chunk ends the text
+
+
+def test_repeated_mode_changes_by_command_int_are_all_carried_out():
+    h = Harness()
+    hold, mission = (1.0, 4.0, 3.0), (1.0, 4.0, 4.0)
+    for p in (hold, mission, hold):
+        assert h.int(176, mavlink.MAV_FRAME_GLOBAL, *p).result == OK
+    modes = [c[1] for c in h.flight.calls if c[0] == "set_mode"]
+    assert [m.name for m in modes] == ["HOLD", "MISSION", "HOLD"]
+    assert h.int(176, mavlink.MAV_FRAME_GLOBAL, *hold).result == OK  # an immediate repeat is a retransmission: acknowledged again
+    assert len([c for c in h.flight.calls if c[0] == "set_mode"]) == 3
+
+
+def test_land_at_lat_lon_zero_means_here():
+    h = Harness()
+    assert h.long(21, 0, 0, 0, NAN, 0.0, 0.0, 0.0).result == OK
+    assert h.flight.calls[-1] == ("land", None)

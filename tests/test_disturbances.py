@@ -35,6 +35,15 @@ def test_square_mission_in_5_ms_crosswind_reaches_every_waypoint(tmp_path):
     assert s.rms_error_m < 0.6, f"RMS cross-track error {s.rms_error_m:.2f} m"
 
 
+def test_turbulence_keeps_the_square_missions_cross_track_error_bounded(tmp_path):
+    turbulence = {"SIM_WIND_TURB": 1.5, "SIM_WIND_SPD": 2.0, "SIM_WIND_DIR": 45.0}  # Dryden, sigma 1.5 m/s
+    s = fly_mission(MISSIONS / "square.txt", speedup=50, out_dir=tmp_path, params=turbulence, seed=7, log=None, plot=False)
+    assert s.completed and s.all_waypoints_reached, _summary_text(s)
+    assert s.max_error_m < 1.5, f"max cross-track error {s.max_error_m:.2f} m"
+    assert s.rms_error_m < 0.5, f"RMS cross-track error {s.rms_error_m:.2f} m"
+    assert s.max_error_m > 0.2  # the turbulence really pushes it about (calm air: ~0.5 m at the corners)
+
+
 @pytest.mark.vehicle(speedup=50, seed=7, params={"SIM_WIND_TURB": 1.5})
 def test_turbulence_keeps_the_hover_within_a_bound(vehicle):
     vehicle.takeoff(5.0)
@@ -74,14 +83,16 @@ def test_rotor_3_at_70_percent_thrust_still_lands_safely(vehicle):
     vehicle.inject("SIM_ENGINE_MUL", 0.7)  # ... gives 70 % of its thrust from now on
     vehicle.run_for(10.0)
     hold = vehicle.position_ned()
+    t_land = vehicle.sim_time()
     vehicle.land()
     vehicle.wait_landed(timeout_sim=60.0)
-    t, n, e, d = np.array(vehicle.track).T
-    after_fault = t >= t[-1] - 10.0
+    t, n, e, d, vn, ve, vd = vehicle.track_with_velocity().T
     assert abs(-hold[2] - 5.0) < 0.5, "it could not hold 5 m on three and a bit rotors"
     assert np.linalg.norm(vehicle.position_ned()[:2] - hold[:2]) < 1.0  # landed where it was
     assert not vehicle.armed  # touchdown detected, auto-disarmed
-    assert -d[after_fault].min() > -0.05 and np.all(np.isfinite(d))
+    touchdown = int(np.argmax((t > t_land) & (d > -0.02)))
+    final = (t >= t[touchdown] - 1.0) & (t < t[touchdown])  # the last second before the ground
+    assert vd[final].max() < 1.0, f"touched down at {vd[final].max():.2f} m/s"  # a landing, not a fall
 
 
 def test_fig14_checkpoint_flight_with_random_forces_reaches_every_checkpoint(tmp_path):

@@ -133,3 +133,66 @@ def test_do_jump_repeats_and_a_mission_can_be_restarted():
     assert seqs.count(jump) == 2  # once jumping back, once falling through
     assert f.fc.mission_state is MissionState.COMPLETE and not f.fc.armed
     assert seqs[-1] == len(f.fc.mission.items) - 1
+
+
+def _mission(*rows):
+    """Mission items from (command, param1, param2, z) rows, local NED frame at home."""
+    from autopilot.mission import Mission, MissionItem
+
+    items = [
+        MissionItem(seq=i, frame=1, command=c, current=int(i == 0), autocontinue=1, param1=p1, param2=p2,
+                    param3=0.0, param4=0.0, x=0, y=0, z=z)
+        for i, (c, p1, p2, z) in enumerate(rows)
+    ]  # fmt: skip
+    return Mission(tuple(items))
+
+
+def test_a_do_jump_loop_without_navigation_does_not_hang_the_autopilot():
+    f = make_flight()
+    f.fc.set_mission(_mission((177, 1, -1, 0.0), (177, 0, -1, 0.0)))  # jump to each other, forever
+    f.fc.set_mode(FlightMode.MISSION)
+    assert f.fc.arm().result == 0  # returns
+    f.run(1)
+    assert f.fc.mission_state is MissionState.COMPLETE
+    assert any("DO_JUMP loop" in e.text for e in f.events)
+
+
+def test_cruise_speed_parameter_applies_at_once_and_do_change_speed_overrides_it():
+    f = make_flight()
+    f.fc.takeoff(3.0)
+    f.fc.arm()
+    f.run(6)
+    f.fc.update_settings(dataclasses.replace(f.fc.settings, cruise_speed=1.0))
+    f.fc.reposition(np.array([10.0, 0.0, -3.0]))
+    f.run(3)
+    assert 0.8 < f.model.xi_dot[0] < 1.05  # MPC_XY_CRUISE = 1 m/s now
+    f.fc.set_speed(2.0)
+    f.fc.update_settings(dataclasses.replace(f.fc.settings, cruise_speed=0.5))  # the override stays
+    f.fc.reposition(np.array([-10.0, 0.0, -3.0]))
+    f.run(6)
+    assert f.model.xi_dot[0] < -1.6
+
+
+def test_refusals_that_protect_the_vehicle():
+    f = make_flight()
+    f.fc.sim_healthy = False
+    assert f.fc.arm().result == 2  # no arming on a stale estimate
+    f.fc.sim_healthy = True
+    f.fc.takeoff(3.0)
+    f.fc.arm()
+    f.run(6)
+    assert f.fc.takeoff(1.0).result == 2  # already flying: no "take-off" down to 1 m
+    f.fc.offboard_setpoint(np.array([0.0, 0.0, -3.0]), None, None, wall_time=0.0)
+    f.run(3)  # the stream stopped 3 s ago (and no wall clock says otherwise)
+    assert f.fc.set_mode(FlightMode.OFFBOARD).result == 2
+
+
+def test_rotor_saturation_is_counted_and_reported():
+    f = make_flight()
+    f.fc.takeoff(3.0)
+    f.fc.arm()
+    f.run(6)
+    f.model.env[dyn.E_MUL + 1] = 0.2  # rotor 2 nearly dead: roll needs more than the rotors have
+    f.run(1)
+    assert f.fc.saturations > 0
+    assert any(e.text.startswith("Rotors saturated") for e in f.events)

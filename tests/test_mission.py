@@ -383,3 +383,16 @@ def test_survey_lawnmower():
     speed = m.items[commands.index(178)]
     assert (speed.param1, speed.param2) == (1.0, 5.0)
     assert m.items[commands.index(19)].param1 > 0
+
+
+def test_jump_loops_without_navigation_and_absurd_altitudes_are_refused():
+    from autopilot.mission import check_mission
+
+    def item(seq, command, p1=0.0, p2=0.0, z=5.0, frame=3):
+        return MissionItem(seq, frame, command, int(seq == 0), 1, p1, p2, 0.0, 0.0, -353632610, 1491652300, z)
+
+    loop = (item(0, 177, 1, -1), item(1, 177, 0, -1))
+    assert check_mission(loop)[:2] == (mavlink.MAV_MISSION_INVALID_PARAM1, 0)
+    patrol = (item(0, 16), item(1, 16), item(2, 177, 0, -1))  # forever, but it flies: allowed
+    assert check_mission(patrol)[0] == mavlink.MAV_MISSION_ACCEPTED
+    assert check_mission((item(0, 16, z=1e6),))[0] == mavlink.MAV_MISSION_INVALID_PARAM7

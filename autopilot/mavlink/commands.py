@@ -116,10 +116,15 @@ class _Cmd:
 
     @property
     def lat_lon(self) -> tuple[float, float]:
-        """(lat, lon) in degrees, NaN if not given."""
-        if self.frame is None:
-            return self.p5, self.p6
-        return self.p5 / 1e7, self.p6 / 1e7
+        """(lat, lon) in degrees, NaN if not given.
+
+        0, 0 counts as not given: it is what pymavlink scripts and MAVProxy's `long` send for "here"
+        (as in mission items, autopilot.mission), and a vehicle flying to the Gulf of Guinea is never meant.
+        """
+        lat, lon = (self.p5, self.p6) if self.frame is None else (self.p5 / 1e7, self.p6 / 1e7)
+        if lat == 0.0 and lon == 0.0:
+            return math.nan, math.nan
+        return lat, lon
 
 
 def _int_param(v: int) -> float:
@@ -155,7 +160,7 @@ class CommandProtocol:
         self.compid = compid
         self.profile = profile
         self._clock = clock
-        self._recent: dict[tuple, tuple[int, float]] = {}
+        self._recent: dict[tuple, tuple[tuple, int, float]] = {}  # requester -> (command key, result, time)
         self._text_id = 0
         self.dropped = 0
         """Setpoint messages ignored (unsupported frame or type_mask)."""
@@ -215,17 +220,18 @@ class CommandProtocol:
         requester = (msg.get_srcSystem(), msg.get_srcComponent())
         now = self._clock()
         key = (requester, cmd.command, cmd.frame, struct.pack("<7d", cmd.p1, cmd.p2, cmd.p3, cmd.p4, cmd.p5, cmd.p6, cmd.p7))
-        cached = self._recent.get(key)
-        if retransmission and cached is not None and now - cached[1] <= RETRANSMIT_WINDOW_S:
-            self._ack(cmd.command, cached[0], requester, link)
+        last = self._recent.get(requester)
+        # A retransmission repeats the sender's last command (an ACK got lost); anything it sent in
+        # between makes a repeat a new command (Hold, Mission, Hold is three mode changes).
+        if retransmission and last is not None and last[0] == key and now - last[2] <= RETRANSMIT_WINDOW_S:
+            self._ack(cmd.command, last[1], requester, link)
             return
         outcome = self._execute(cmd, link)
         self._ack(cmd.command, outcome.result, requester, link)
         if outcome.text:
             self._text(outcome)
         if cmd.command not in _REQUESTS:
-            self._recent = {k: v for k, v in self._recent.items() if now - v[1] <= RETRANSMIT_WINDOW_S}
-            self._recent[key] = (outcome.result, now)
+            self._recent[requester] = (key, outcome.result, now)
 
     def _execute(self, cmd: _Cmd, link: Any) -> CommandResult:
         handler = self._handlers.get(cmd.command)
@@ -306,10 +312,12 @@ class CommandProtocol:
             return CommandResult(DENIED, f"Change speed: only air/ground speed (0/1) is supported, got {cmd.p1:g}")
         if not math.isfinite(cmd.p2):
             return CommandResult(DENIED, "Change speed: speed must be a number")
-        if cmd.p2 == -2.0:  # common.xml: -2 = no change
+        if cmd.p2 == -1.0:  # common.xml: -1 = no change
             return CommandResult(ACCEPTED)
-        if cmd.p2 < 0.0 and cmd.p2 != -1.0:
-            return CommandResult(DENIED, f"Change speed: speed must be > 0, -1 (default) or -2, got {cmd.p2:g}")
+        if cmd.p2 == -2.0:  # common.xml: -2 = return to the default speed
+            return self.flight.set_speed(-1.0)
+        if cmd.p2 < 0.0:
+            return CommandResult(DENIED, f"Change speed: speed must be > 0, -1 (no change) or -2 (default), got {cmd.p2:g}")
         return self.flight.set_speed(float(cmd.p2))
 
     def _set_mission_current(self, cmd: _Cmd, link: Any) -> CommandResult:

@@ -67,16 +67,26 @@ def bench_physics() -> None:
 
 def bench_floor() -> None:
     """The bare pymavlink + loopback UDP round trip: the ceiling of any two-process lockstep."""
+    print("## floor: pymavlink encode+parse round trip over loopback UDP (two processes)")
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    _floor_run("processes on any core", None)
+    if cores:
+        _floor_run(f"both processes pinned to core {cores[0]} (as quad-sim runs a vehicle)", cores[0])
+
+
+def _floor_run(label: str, core: int | None) -> None:
     from pymavlink.dialects.v20 import common as mavlink
 
-    print("## floor: pymavlink encode+parse round trip over loopback UDP (two processes)")
+    before = os.sched_getaffinity(0) if core is not None else None
+    if core is not None:
+        os.sched_setaffinity(0, {core})  # the child inherits it
     child = subprocess.Popen([sys.executable, "-c", _ECHO], stdout=subprocess.PIPE, text=True)
-    port = int(child.stdout.readline())
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=25)
-    rx = mavlink.MAVLink(None, srcSystem=250, srcComponent=0)
     try:
+        port = int(child.stdout.readline())
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=25)
+        rx = mavlink.MAVLink(None, srcSystem=250, srcComponent=0)
 
         def run(n: int = 5000) -> float:
             t0 = time.perf_counter()
@@ -89,10 +99,12 @@ def bench_floor() -> None:
 
         run(200)
         med, runs = _median_runs(run)
-        print(f"round trips/s: {med:,.0f} (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz lockstep")
+        print(f"{label}: {med:,.0f} round trips/s (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz")
     finally:
         child.kill()
         child.wait()
+        if before is not None:
+            os.sched_setaffinity(0, before)
 
 
 _ECHO = """
@@ -139,7 +151,7 @@ def bench_campaign() -> None:
     """Campaign throughput: simulated flight-seconds per wall-second with 2 parallel jobs."""
     from quadsim.campaign import load_campaign, run_campaign
 
-    print("## campaign: 4 runs of the square mission in 5 m/s wind, 2 jobs")
+    print("## campaign: 4 runs of the square mission, wind 0-5 m/s, 2 jobs")
     with tempfile.TemporaryDirectory() as tmp:
         scenario = Path(tmp) / "campaign.toml"
         scenario.write_text(

@@ -392,9 +392,13 @@ class Environment:
         self._now = 0.0
         self._changes: list[tuple[str, float]] = []
         n = rng.standard_normal(5)
-        u, v, w = _DrydenComponent(False, n[0], 0.0), _DrydenComponent(True, n[1], n[2]), _DrydenComponent(True, n[3], n[4])
+        u, v = _DrydenComponent(False, n[0], 0.0), _DrydenComponent(True, n[1], n[2])
+        w = _DrydenComponent(True, n[3], n[4])
         self._turb = np.array([u.x1, v.x1, v.x2, w.x1, w.x2])  # TURB_* layout, advanced by _turbulence_step
         self._noise = np.empty(DRAWS_PER_STEP)  # each step's draws, filled in place
+        # Load the compiled kernel now (~0.2 s from Numba's cache) rather than in the first step; throwaway inputs.
+        _turbulence_step(self._turb.copy(), np.zeros(DRAWS_PER_STEP), np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0, 0.0,
+                         1.0, 0.0, 1.0, 0.0)  # fmt: skip
         self._force_rnd = (0.0, 0.0)  # unit-variance sample, scaled by SIM_FORCE_RND when used
         self._force_next = 0.0  # sim time of the next resample
         self._shove: _Window | None = None

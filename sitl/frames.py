@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
+from numba import njit
 
 _C = np.array([1.0, -1.0, -1.0])
 
@@ -38,9 +39,10 @@ def body_from_frd(v) -> np.ndarray:
     return np.asarray(v, dtype=float) * _C
 
 
+@njit(cache=True)
 def wrap_pi(angle: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    a = math.fmod(angle + math.pi, 2.0 * math.pi)
+    """Angle wrapped to (-pi, pi]. Compiled, so the simulator's and autopilot's kernels call it too."""
+    a = np.fmod(angle + math.pi, 2.0 * math.pi)  # Numba has no math.fmod; np.fmod is the same C fmod
     if a <= 0.0:
         a += 2.0 * math.pi
     return a - math.pi

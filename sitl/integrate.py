@@ -18,9 +18,9 @@ import numpy as np
 from numba import njit
 
 
-def make_stages(n: int) -> tuple[np.ndarray, ...]:
-    """The five stage buffers (k1, k2, k3, k4, xs) of an RK4 step on an n-dimensional state."""
-    return tuple(np.zeros(n) for _ in range(5))
+def make_stages(n: int) -> np.ndarray:
+    """The five stage buffers (rows k1, k2, k3, k4, xs) of an RK4 step on an n-dimensional state."""
+    return np.zeros((5, n))
 
 
 def make_rk4(f, n: int):

@@ -53,8 +53,9 @@ _ATT_CLS = mavlink.MAVLink_attitude_message
 _POS_CLS = mavlink.MAVLink_local_position_ned_message
 # _frame_state writes these wire layouts (pymavlink's ordered_fieldnames / struct formats) by hand.
 _WIRE = {
-    _IMU_CLS: ("<Q" + "f" * 13 + "HB", ["time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
-                           "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id"]),
+    _IMU_CLS: ("<Q" + "f" * 13 + "HB", ["time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag",
+                                       "zmag", "abs_pressure", "diff_pressure", "pressure_alt", "temperature",
+                                       "fields_updated", "id"]),
     _ATT_CLS: ("<I" + "f" * 6, ["time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"]),
     _POS_CLS: ("<I" + "f" * 6, ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]),
 }  # fmt: skip
@@ -62,6 +63,7 @@ for _cls, (_fmt, _names) in _WIRE.items():
     if (_cls.unpacker.format, list(_cls.ordered_fieldnames)) != (_fmt, _names):
         raise ImportError(f"sitl.link frames {_cls.msgname} as {_fmt} {_names}; pymavlink now says "
                           f"{_cls.unpacker.format} {_cls.ordered_fieldnames}")  # fmt: skip
+del _cls, _fmt, _names
 _IMU_ID, _IMU_CRC_EXTRA, _IMU_SIZE = _IMU_CLS.id, _IMU_CLS.crc_extra, _IMU_CLS.unpacker.size
 _ATT_ID, _ATT_CRC_EXTRA, _ATT_SIZE = _ATT_CLS.id, _ATT_CLS.crc_extra, _ATT_CLS.unpacker.size
 _POS_ID, _POS_CRC_EXTRA, _POS_SIZE = _POS_CLS.id, _POS_CLS.crc_extra, _POS_CLS.unpacker.size
@@ -118,7 +120,8 @@ def _frame_state(out, scratch, seq, sysid, compid, time_usec, v):
         if not abs(v[i]) <= _FLT_MAX:
             return -1
     ms = (time_usec // 1000) & 0xFFFFFFFF
-    u64, u32, u16, f32 = scratch.view(np.uint64), scratch.view(np.uint32), scratch.view(np.uint16), scratch.view(np.float32)
+    u64, u32 = scratch.view(np.uint64), scratch.view(np.uint32)
+    u16, f32 = scratch.view(np.uint16), scratch.view(np.float32)
     # HIGHRES_IMU: time_usec, specific force, rates, 7 unused floats, fields_updated, id.
     scratch[:] = 0
     u64[0] = time_usec

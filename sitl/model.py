@@ -67,8 +67,9 @@ def _advance(kind, x, w, w_in, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf
 
     w_cmd receives w_in clipped to [0, w_max] (a NaN stays NaN, and so makes the state non-finite).
     """
-    k1, k2, k3, k4, xs = stages
-    u0, uh, u1 = wrench
+    # Rows of two 2-D buffers: Numba checks one array argument much faster than a tuple of arrays.
+    k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
+    u0, uh, u1 = wrench[0], wrench[1], wrench[2]
     tau, w_max = p[P_MOTOR_TAU], p[P_WMAX]
     for i in range(4):
         c = w_in[i]
@@ -161,7 +162,7 @@ class QuadModel:
         self._n = dyn.QUAT_STATE_SIZE if quat else dyn.EULER_STATE_SIZE
         self._kind = _KIND[self.options.formulation]
         self._stages = make_stages(self._n)
-        self._wrench = tuple(np.zeros(dyn.WRENCH_SIZE) for _ in range(3))
+        self._wrench = np.zeros((3, dyn.WRENCH_SIZE))
         self._wbuf = np.zeros(4)
         self._wr_now = np.zeros(dyn.WRENCH_SIZE)
         self._wd0 = np.zeros(4)

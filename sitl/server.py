@@ -40,7 +40,7 @@ from sitl.link import (
 )
 from sitl.model import NonFiniteStateError, QuadModel, SingularAttitudeError
 from sitl.params import Formulation, ModelOptions, VehicleParams
-from sitl.scenario import Scenario, ScenarioRunner
+from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 
 BASE_PORT = 4560
 """The SITL of instance N listens on 127.0.0.1:(BASE_PORT + N) (CONVENTIONS.md)."""
@@ -260,6 +260,10 @@ class SimServer:
         self.model.reset(eta=(0.0, 0.0, -math.radians(config.heading_deg)), w=np.zeros(4))
         self._plant_version = self.environment.plant_params_version
         self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None
+        # A ramp moves its parameters every period; without one the runner has nothing to do between events.
+        self._scenario_ramps = config.scenario is not None and any(
+            isinstance(e, RampEvent) for e in config.scenario.events
+        )
         self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID)
         self.decoder = LinkDecoder()
         self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
@@ -271,6 +275,7 @@ class SimServer:
         self._substeps = config.substeps
         self._steps_per_second = config.rate
         self._w_max = self.model.params.w_max
+        self._g = self.model.params.g
         self._w_cmd = np.zeros(4)
         self._obs = np.zeros(OBS_SIZE)
         self._obs_link = self._obs[:OBS_LINK]  # a view: what the state datagram carries, framed without a copy
@@ -419,14 +424,21 @@ class SimServer:
         """One control period with rotor speed commands w (rad/s), then the new state out."""
         env, model = self.environment, self.model
         t = self._time_usec / 1e6
-        if self.runner is not None and not self.runner.done:
-            self._apply_scenario(t)
+        runner = self.runner
+        if runner is not None and not runner.done:
+            due = runner.next_time
+            # Asking the runner a period early is harmless (it applies only what is due), so this
+            # condition need only include every period with something to do; it skips the dict
+            # snapshot of _apply_scenario the rest of the time.
+            if self._scenario_ramps or (due is not None and due - t <= self._period_s):
+                self._apply_scenario(t)
         x = model.x  # (a new array after a ground contact: take the views each period)
         env.step(t, self._period_s, x[0:3], x[3:6], self._R, out=model.env)  # filled in place, no new array
         if env.plant_params_version != self._plant_version:
             self._plant_version = env.plant_params_version
             model.params = env.plant_params()
             self._w_max = model.params.w_max
+            self._g = model.params.g
         model.step(w, self._substeps)
         self._steps += 1
         self.counters.steps = self._steps
@@ -459,7 +471,7 @@ class SimServer:
         """Observe the model and frame the state datagram (and the log row) for the current time."""
         model = self.model
         # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
-        _observe(model.x, model.derivative(), self._form, model.params.g, self._obs, self._R)
+        _observe(model.x, model.derivative(), self._form, self._g, self._obs, self._R)
         self._state_datagram = self.encoder.state(self._time_usec, self._obs_link)
         if self._log is not None:
             self._log.append(self._time_usec / 1e6, model.x, self._obs, model.w)

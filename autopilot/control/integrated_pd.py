@@ -36,6 +36,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from autopilot.trajectory.inverse import eq26, thrust_along
+from sitl.frames import wrap_pi
 from sitl.params import VehicleParams
 
 
@@ -140,11 +141,6 @@ def _floats(v) -> list[float]:
     return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
 
 
-def _wrap_pi(angle: float) -> float:
-    """Angle in (-pi, pi]."""
-    return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
-
-
 class IntegratedPD:
     """Eq. 29 -> Eq. 26 -> Eq. 30, with the state the paper's equations imply: previous commanded angles
     (for the angle-rate command) and the position-error integral."""
@@ -235,7 +231,7 @@ class IntegratedPD:
             [
                 (g.K_phi_P * e_phi + i_phi + g.K_phi_D * (phi_c_dot - dphi)) * p.Ixx,  # Eq. 30 (+ Eq. 22's I)
                 (g.K_theta_P * e_theta + i_theta + g.K_theta_D * (theta_c_dot - dtheta)) * p.Iyy,
-                (g.K_psi_P * _wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - dpsi)) * p.Izz,
+                (g.K_psi_P * wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - dpsi)) * p.Izz,
             ]
         )
         return ControlOutput(float(T), tau, phi_c, theta_c, np.array(d), phi_c_dot, theta_c_dot)

@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.flight import Estimate
 from sitl.equations import rotation_matrix
 from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload
-from sitl.frames import GeoOrigin
+from sitl.frames import GeoOrigin, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -369,10 +369,7 @@ def _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, 
     out = np.empty(15)
     phi = roll
     theta = -pitch
-    psi = np.fmod(-yaw + math.pi, 2.0 * math.pi)  # wrap_pi, as sitl.frames
-    if psi <= 0.0:
-        psi += 2.0 * math.pi
-    psi -= math.pi
+    psi = wrap_pi(-yaw)
     R = rotation_matrix(phi, theta, psi)  # Eq. 3
     fx, fy, fz = ax, -ay, -az
     out[0], out[1], out[2] = x, -y, -z

@@ -42,6 +42,9 @@ from sitl.model import NonFiniteStateError, QuadModel, SingularAttitudeError
 from sitl.params import Formulation, ModelOptions, VehicleParams
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 
+ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
+"""HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle: the environment clock starts on the first one."""
+
 BASE_PORT = 4560
 """The SITL of instance N listens on 127.0.0.1:(BASE_PORT + N) (CONVENTIONS.md)."""
 RESEND_INTERVAL_S = 0.5
@@ -282,6 +285,7 @@ class SimServer:
         self._R = np.eye(3)
         self._steps = 0
         self._time_usec = 0
+        self._env_start_us: int | None = None  # the first armed step: environment time 0
         self._peer: tuple[str, int] | None = None
         self._state_datagram = b""
         self._last_send_wall = 0.0
@@ -418,12 +422,37 @@ class SimServer:
         w[1] = c2 * w_max
         w[2] = c3 * w_max
         w[3] = c4 * w_max
-        self._advance(w)
+        self._advance(w, armed=bool(msg.mode & ARMED_FLAG))
 
-    def _advance(self, w: np.ndarray) -> None:
+    def _advance(self, w: np.ndarray, armed: bool = True) -> None:
         """One control period with rotor speed commands w (rad/s), then the new state out."""
         env, model = self.environment, self.model
-        t = self._time_usec / 1e6
+        if self._env_start_us is None and armed:
+            self._env_start_us = self._time_usec
+        if self._env_start_us is not None:
+            self._environment_step((self._time_usec - self._env_start_us) / 1e6)
+        model.step(w, self._substeps)
+        self._steps += 1
+        self.counters.steps = self._steps
+        self._time_usec = self._steps * self._period_us
+        self._refresh_state()
+        changes = env.drain_param_changes()
+        if changes:
+            for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
+                self._send_param(name, value)
+        if self._speedup > 0.0:
+            self._pace()
+        self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
+
+    def _environment_step(self, t: float) -> None:
+        """The scenario events due and the environment for the next period, at environment time t.
+
+        Environment time (scenario times, gust start times, the turbulence's random stream) starts
+        on the first armed step, not at process start: a ground station arms on whichever step the
+        wall clock lets it, and the same seed and scenario must give the same flight however long
+        the vehicle waited on the ground.
+        """
+        env, model = self.environment, self.model
         runner = self.runner
         if runner is not None and not runner.done:
             due = runner.next_time
@@ -439,18 +468,6 @@ class SimServer:
             model.params = env.plant_params()
             self._w_max = model.params.w_max
             self._g = model.params.g
-        model.step(w, self._substeps)
-        self._steps += 1
-        self.counters.steps = self._steps
-        self._time_usec = self._steps * self._period_us
-        self._refresh_state()
-        changes = env.drain_param_changes()
-        if changes:
-            for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
-                self._send_param(name, value)
-        if self._speedup > 0.0:
-            self._pace()
-        self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
 
     def _apply_scenario(self, t: float) -> None:
         before = self.environment.param_values()

@@ -9,14 +9,18 @@ import pytest
 
 from quadsim.launcher import VehicleProcesses
 
-MISSION = Path(__file__).resolve().parent.parent / "missions" / "square.txt"
+ROOT = Path(__file__).resolve().parent.parent
+MISSION = ROOT / "missions" / "square.txt"
+SCENARIO = ROOT / "scenarios" / "gusty_square.toml"
 pytestmark = pytest.mark.e2e
 
 
-def _fly(speedup: float) -> np.ndarray:
-    with VehicleProcesses(speedup=speedup, default_links=False) as procs:
+def _fly(speedup: float, scenario=None, params=None) -> np.ndarray:
+    with VehicleProcesses(speedup=speedup, default_links=False, scenario=scenario, seed=5) as procs:
         gcs = procs.gcs
         gcs.wait_ready(60.0)
+        for name, value in (params or {}).items():
+            gcs.set_param(name, value)
         assert gcs.set_message_interval(32, 250.0)  # LOCAL_POSITION_NED at every control step
         gcs.upload_mission(MISSION)
         gcs.start_mission()
@@ -25,8 +29,15 @@ def _fly(speedup: float) -> np.ndarray:
         return gcs.track_with_velocity()
 
 
-def test_the_same_flight_at_speedup_0_and_25_is_bit_identical():
-    fast, paced = _fly(0.0), _fly(25.0)
+@pytest.mark.parametrize(
+    "scenario, params",
+    [(None, None), (SCENARIO, {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 120.0, "SIM_WIND_TURB": 0.8})],
+    ids=["calm", "gusts-and-turbulence"],
+)
+def test_the_same_flight_at_speedup_0_and_25_is_bit_identical(scenario, params):
+    # With disturbances: the same seed and scenario give the same flight (the environment's clock
+    # and random stream start when the vehicle arms, not when the simulator process started).
+    fast, paced = _fly(0.0, scenario, params), _fly(25.0, scenario, params)
     # The ground station arms on whichever step its command lands: align the runs on lift-off.
     runs = []
     for track in (fast, paced):

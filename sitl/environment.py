@@ -34,7 +34,8 @@ Design choices (documented here so scripts can rely on them):
 * SIM_THRUST_SCALE / SIM_DRAG_SCALE / SIM_YAWDRAG_SCL / SIM_INERTIA_SCL multiply k, (A_x, A_y,
   A_z), b and (Ixx, Iyy, Izz). (The 16-character MAVLink limit shortens the last two names.)
 
-Pure computation: no I/O, no clocks; time is the simulated time the caller passes in.
+Pure computation: no I/O, no clocks; time is the simulated time the caller passes in (the
+simulator counts it from the vehicle's first arming).
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """Scenario files: timed disturbance events (TOML) and the runner that applies them to an Environment.
 
-A scenario is a list of ``[[event]]`` tables, each with a sim time ``t`` (s, >= 0, strictly
-increasing) and exactly one action::
+A scenario is a list of ``[[event]]`` tables, each with a time ``t`` (s, >= 0, strictly
+increasing) and exactly one action. Times are the environment's: simulated seconds since the
+vehicle first armed (sitl.server starts the environment clock there, so a flight does not depend
+on how long it waited on the ground)::
 
     seed = 42                                           # optional; the server's --seed wins
     [[event]]

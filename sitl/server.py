@@ -391,13 +391,17 @@ class SimServer:
 
     def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
         self.counters.datagrams += 1
+        ignored = self.decoder.ignored
+        msgs = self.decoder.decode(data)
         if addr != self._peer:
+            if not msgs and self.decoder.ignored == ignored:
+                return  # not one valid MAVLink frame: a stray packet does not take the autopilot's place
             if self._peer is not None:
                 self.counters.reconnects += 1
             self._peer = addr
             self._send_state(heartbeat=True)  # a new autopilot: give it the current state at once
             self._restart_pacing()
-        for msg in self.decoder.decode(data):
+        for msg in msgs:
             if type(msg) is ActuatorControls:
                 self._on_controls(msg)
             elif type(msg) is ParamSet:

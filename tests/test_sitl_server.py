@@ -339,6 +339,9 @@ def test_malformed_and_invalid_input_does_not_crash_it(sitl_factory):
     ap.send_raw(good[:20])  # truncated frame
     ap.send_raw(bad_crc)  # corrupted checksum
     ap.send_raw(b"")  # empty datagram
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.sendto(b"\xfd junk from another port", ap.addr)  # must not take the autopilot's place
+    stranger.close()
     ap.assert_frozen(state.time_usec, 0.2)  # nothing of that is an answer
     # Out-of-range and non-finite commands are clipped (counted), and the step happens.
     ap.answer(state.time_usec, (1.5, -0.2, float("nan"), float("inf")))
@@ -350,6 +353,7 @@ def test_malformed_and_invalid_input_does_not_crash_it(sitl_factory):
     summary = sitl.stderr().strip().splitlines()[-1]
     counts = dict(item.rsplit(" ", 1) for item in summary.split("; ", 1)[1].split(", "))
     assert int(counts["malformed"]) >= 3 and counts["clipped"] == "1" and counts["steps"] == "9"
+    assert counts["reconnects"] == "0"
 
 
 def test_param_set_wind_makes_the_vehicle_drift_downwind(sitl_factory):

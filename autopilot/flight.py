@@ -591,6 +591,10 @@ class FlightController:
         if self._task is None:
             self._ground_idle_timeout(est, wall_time)
             return np.full(4, self.settings.idle_speed)
+        if isinstance(self._task, _Offboard) and est.t - self._offboard_sim > self.settings.offboard_loss_timeout:
+            # Older than the time-out in simulated time, but the wall clock says the stream may still be
+            # alive (a high speed-up): hold the point rather than fly on an old velocity for many seconds.
+            self._task.vel = np.zeros(3)
         ref = self._task.reference(est.t)
         if isinstance(self._task, _Offboard):
             self._task.advance(est.t)

@@ -379,9 +379,12 @@ class _Gust:
 class Environment:
     """The SIM_* parameters and the disturbances they produce, stepped once per control period."""
 
-    def __init__(self, base_params: VehicleParams, rng: np.random.Generator, origin_alt_agl: float = 0.0) -> None:
+    def __init__(
+        self, base_params: VehicleParams, rng: np.random.Generator, origin_alt_agl: float = 0.0, random_from_start: bool = True
+    ) -> None:
         """``base_params``: the true vehicle before plant errors; ``rng``: the only randomness source;
-        ``origin_alt_agl``: height of the model origin above the ground, m (for the turbulence scales)."""
+        ``origin_alt_agl``: height of the model origin above the ground, m (for the turbulence scales);
+        ``random_from_start``: False holds turbulence and random forces until ``start_flight``."""
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         if not math.isfinite(origin_alt_agl):
@@ -402,6 +405,7 @@ class Environment:
                          1.0, 0.0, 1.0, 0.0)  # fmt: skip
         self._force_rnd = (0.0, 0.0)  # unit-variance sample, scaled by SIM_FORCE_RND when used
         self._force_next = 0.0  # sim time of the next resample
+        self._flight_start: float | None = 0.0 if random_from_start else None  # when the random disturbances start
         self._shove: _Window | None = None
         self._twist: _Window | None = None
         self._gust_start: float | None = None  # a scheduled gust not yet begun
@@ -529,6 +533,18 @@ class Environment:
 
     # ------------------------------------------------------------------ stepping
 
+    def start_flight(self, t: float) -> None:
+        """Start the random disturbances (turbulence, random forces) at sim time t.
+
+        Before it the random stream is not touched: the simulator calls this on the vehicle's first
+        armed step, so the same seed gives the same disturbances relative to the flight however
+        long the vehicle waited on the ground (a ground station arms whenever the wall clock lets it).
+        Steady wind, gusts, pushes, twists and rotor faults act from the start.
+        """
+        if self._flight_start is None:
+            self._flight_start = t
+            self._force_next = t
+
     def step(
         self, t: float, dt: float, xi: np.ndarray, xi_dot: np.ndarray, R: np.ndarray, out: np.ndarray | None = None
     ) -> np.ndarray:
@@ -547,12 +563,17 @@ class Environment:
         t1 = t + dt
         self._now = t
         noise = self._noise
-        self._rng.standard_normal(out=noise)  # the same draws as standard_normal(DRAWS_PER_STEP)
+        random = self._flight_start is not None
+        if random:
+            self._rng.standard_normal(out=noise)  # the same draws as standard_normal(DRAWS_PER_STEP)
 
         steady = self._steady
         gust = self._gust_wind(t, t1)
         mean = (steady[0] + gust[0], steady[1] + gust[1], steady[2] + gust[2])
-        turb, scales = self._turbulence(dt, xi, xi_dot, mean, noise)
+        if random:
+            turb, scales = self._turbulence(dt, xi, xi_dot, mean, noise)
+        else:
+            turb, scales = _ZERO3, (math.inf, math.inf, 0.0)
 
         plant = self._plant
         push = _ZERO3
@@ -574,10 +595,10 @@ class Environment:
                 self._twist = None
                 self._end_trigger("SIM_TWIST_TIME")
 
-        if t >= self._force_next - 1e-9:
-            tc = v["SIM_FORCE_TC"]
+        if random and t >= self._force_next - 1e-9:
+            tc, t0 = v["SIM_FORCE_TC"], self._flight_start
             self._force_rnd = (noise.item(5), noise.item(6))
-            self._force_next = (math.floor(t / tc + 1e-9) + 1.0) * tc
+            self._force_next = t0 + (math.floor((t - t0) / tc + 1e-9) + 1.0) * tc  # on a grid from the flight's start
         sigma_f = v["SIM_FORCE_RND"]
         rnd = (sigma_f * self._force_rnd[0], sigma_f * self._force_rnd[1], 0.0)
 

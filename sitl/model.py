@@ -207,6 +207,7 @@ class QuadModel:
     def step(self, w_cmd, n: int = 1) -> None:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
+        resting = (self.x[0], self.x[1], self.eta[2]) if self.options.ground and self.on_ground else None
         ok = _advance(
             self._kind,
             self.x, self.w, w_in, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
@@ -219,7 +220,7 @@ class QuadModel:
                 f"env {self.env.tolist()}); the flight cannot continue"
             )
         if self.options.ground:
-            self._ground_contact()
+            self._ground_contact(resting)
         if self.options.formulation is not Formulation.QUATERNION:
             theta = self.x[dyn.EETA + 1]
             # Near or past +-90 deg W_eta^-1 (Eq. 4) blows up; a finite step may jump across it.
@@ -234,12 +235,17 @@ class QuadModel:
         """True while the ground carries the vehicle (ModelOptions.ground)."""
         return self.options.ground and self.x[2] <= 0.0
 
-    def _ground_contact(self) -> None:
-        """Below z = 0 the ground pushes back: put the vehicle on it, level, at rest (friction holds it)."""
+    def _ground_contact(self, resting: tuple | None) -> None:
+        """Below z = 0 the ground pushes back: put the vehicle on it, level, at rest.
+
+        ``resting``: (x, y, psi) if it was already on the ground before the step; static friction
+        then holds it where it was (wind or a push on a parked vehicle does not slide it along).
+        """
         if self.x[2] > 0.0:
             return
-        psi, steps, w_cmd = self.eta[2], self.steps, self.w_cmd.copy()
-        self.reset(xi=(self.x[0], self.x[1], 0.0), eta=(0.0, 0.0, psi), w=self.w)
+        x, y, psi = resting if resting is not None else (self.x[0], self.x[1], self.eta[2])
+        steps, w_cmd = self.steps, self.w_cmd.copy()
+        self.reset(xi=(x, y, 0.0), eta=(0.0, 0.0, psi), w=self.w)
         self.steps, self.t, self.w_cmd = steps, steps * self.dt, w_cmd
 
     # The paper's quantities, whatever the internal representation.

@@ -252,7 +252,7 @@ class SimServer:
         base = params or VehicleParams()
         # One root of randomness; children in a fixed order: [environment].
         (env_seq,) = np.random.SeedSequence(config.seed).spawn(1)
-        self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)))
+        self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)), random_from_start=False)
         self.environment.set_param("SIM_SPEEDUP", config.speedup)
         options = ModelOptions(formulation=config.formulation, ground=True)
         dt = 1.0 / config.physics_rate
@@ -285,7 +285,7 @@ class SimServer:
         self._R = np.eye(3)
         self._steps = 0
         self._time_usec = 0
-        self._env_start_us: int | None = None  # the first armed step: environment time 0
+        self._flight_start_us: int | None = None  # the first armed step: scenario time 0
         self._peer: tuple[str, int] | None = None
         self._state_datagram = b""
         self._last_send_wall = 0.0
@@ -431,10 +431,10 @@ class SimServer:
     def _advance(self, w: np.ndarray, armed: bool = True) -> None:
         """One control period with rotor speed commands w (rad/s), then the new state out."""
         env, model = self.environment, self.model
-        if self._env_start_us is None and armed:
-            self._env_start_us = self._time_usec
-        if self._env_start_us is not None:
-            self._environment_step((self._time_usec - self._env_start_us) / 1e6)
+        if self._flight_start_us is None and armed:
+            self._flight_start_us = self._time_usec
+            env.start_flight(self._time_usec / 1e6)
+        self._environment_step(self._time_usec / 1e6)
         model.step(w, self._substeps)
         self._steps += 1
         self.counters.steps = self._steps
@@ -449,22 +449,23 @@ class SimServer:
         self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
 
     def _environment_step(self, t: float) -> None:
-        """The scenario events due and the environment for the next period, at environment time t.
+        """The scenario events due and the environment for the next period, at sim time t.
 
-        Environment time (scenario times, gust start times, the turbulence's random stream) starts
-        on the first armed step, not at process start: a ground station arms on whichever step the
-        wall clock lets it, and the same seed and scenario must give the same flight however long
-        the vehicle waited on the ground.
+        The scenario's times and the environment's random stream count from the vehicle's first
+        armed step, not from process start: a ground station arms on whichever step the wall clock
+        lets it, and the same seed and scenario must give the same flight however long the
+        vehicle waited on the ground.
         """
         env, model = self.environment, self.model
         runner = self.runner
-        if runner is not None and not runner.done:
+        if runner is not None and not runner.done and self._flight_start_us is not None:
+            t_flight = (self._time_usec - self._flight_start_us) / 1e6  # from integers: exact at any start
             due = runner.next_time
             # Asking the runner a period early is harmless (it applies only what is due), so this
             # condition need only include every period with something to do; it skips the dict
             # snapshot of _apply_scenario the rest of the time.
-            if self._scenario_ramps or (due is not None and due - t <= self._period_s):
-                self._apply_scenario(t)
+            if self._scenario_ramps or (due is not None and due - t_flight <= self._period_s):
+                self._apply_scenario(t_flight)
         x = model.x  # (a new array after a ground contact: take the views each period)
         env.step(t, self._period_s, x[0:3], x[3:6], self._R, out=model.env)  # filled in place, no new array
         if env.plant_params_version != self._plant_version:

@@ -80,9 +80,12 @@ class MissionState(enum.IntEnum):
     COMPLETE = 5
 
 
-@dataclass(frozen=True)
-class Estimate:
-    """What the autopilot knows of the vehicle, in the model frame (z up), at simulated time t."""
+class Estimate(NamedTuple):
+    """What the autopilot knows of the vehicle, in the model frame (z up), at simulated time t.
+
+    Immutable and typed like the frozen dataclasses elsewhere, but a NamedTuple: one is built every
+    control step, and a tuple is built in a fraction of a frozen dataclass's time.
+    """
 
     t: float
     """Simulated time, s."""
@@ -641,7 +644,7 @@ class FlightController:
         self._last_t_us = est.t_us
         if self._epoch_us is None:
             self._epoch_us = est.t_us
-        return Estimate((est.t_us - self._epoch_us) * 1e-6, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t_us)
+        return est._replace(t=(est.t_us - self._epoch_us) * 1e-6)
 
     def _restart_flight_clock(self) -> None:
         """Arming: flight time restarts at 0 on the last state's step (times kept so far are moved along)."""
@@ -653,8 +656,7 @@ class FlightController:
         if self._t_prev is not None:
             self._t_prev -= shift
         if self.estimate is not None:
-            e = self.estimate
-            self.estimate = Estimate(0.0, e.xi, e.xi_dot, e.xi_ddot, e.eta, e.nu, e.t_us)
+            self.estimate = self.estimate._replace(t=0.0)
 
     def _advance(self, est: Estimate) -> None:
         self._update_landed_state(est)

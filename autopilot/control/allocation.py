@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -37,9 +38,8 @@ def rotor_speeds_squared(T: float, tau: np.ndarray, p: VehicleParams) -> np.ndar
     )
 
 
-@dataclass(frozen=True)
-class Allocation:
-    """A feasible rotor command and what it achieves."""
+class Allocation(NamedTuple):
+    """A feasible rotor command and what it achieves (a NamedTuple: one is made every control step)."""
 
     w: np.ndarray
     """Rotor speeds, rad/s, shape (4,), each in [0, w_max]."""

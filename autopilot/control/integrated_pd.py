@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -116,9 +117,8 @@ class IntegratedPDGains:
         )
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One update's commands."""
+class ControlOutput(NamedTuple):
+    """One update's commands (a NamedTuple: one is made every control step)."""
 
     T: float
     """Thrust, N."""

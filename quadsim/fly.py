@@ -101,7 +101,8 @@ def plan_mission(items: Sequence[MissionItem], origin: GeoOrigin, start: Sequenc
     vertical climb (to the larger of MIS_TAKEOFF_ALT and its altitude); a take-off climbs
     vertically; a landing flies over the point, then descends; a return climbs to RTL_RETURN_ALT,
     flies home and lands. Coordinates an item leaves to the vehicle ("here") are taken from the
-    previous point. DO_JUMP loops are not unrolled (the items keep their legs).
+    previous point. DO_JUMP loops are not unrolled here; ``tracking_errors`` measures a jumped-to
+    item against the line from where the vehicle came.
     """
     prev = np.asarray(start, dtype=float)
     on_ground = True
@@ -191,14 +192,27 @@ def active_items(times: np.ndarray, timeline: Sequence[tuple[float, str, int]],
 
 
 def tracking_errors(points: np.ndarray, active: np.ndarray, plan: Sequence[PlannedItem]) -> np.ndarray:
-    """Distance (m) of each point from the legs of its active item; NaN where none is active."""
+    """Distance (m) of each point from the legs of its active item; NaN where none is active.
+
+    An item reached by a DO_JUMP (not from the item before it in the plan) is measured against
+    the straight line from the item the vehicle came from, which is what it flies.
+    """
     err = np.full(len(points), np.nan)
-    for i, item in enumerate(plan):
-        mask = active == i
-        if not mask.any() or not item.legs:
+    if len(points) == 0:
+        return err
+    starts = np.flatnonzero(np.r_[True, active[1:] != active[:-1]])
+    ends = np.r_[starts[1:], len(active)]
+    prev = -1
+    for a, b in zip(starts, ends):
+        i = int(active[a])
+        if i < 0 or not plan[i].legs:
+            prev = i if i >= 0 else prev
             continue
-        d = np.min([point_segment_distance(points[mask], np.array(a), np.array(b)) for a, b in item.legs], axis=0)
-        err[mask] = d
+        legs = plan[i].legs
+        if prev >= 0 and i != prev + 1:
+            legs = ((plan[prev].target, plan[i].target),)
+        err[a:b] = np.min([point_segment_distance(points[a:b], np.array(p), np.array(q)) for p, q in legs], axis=0)
+        prev = i
     return err
 
 

@@ -727,3 +727,18 @@ def test_campaign_on_a_dask_local_cluster(tmp_path):
                        "--out", str(tmp_path / "out"), "--no-progress"])
     assert rc == 0
     _check_campaign_output(tmp_path / "out", 2)
+
+
+def test_tracking_error_after_a_do_jump_is_measured_from_where_the_vehicle_came():
+    from quadsim.fly import PlannedItem, tracking_errors
+
+    a, b, c = (0.0, 0.0, -5.0), (10.0, 0.0, -5.0), (10.0, 10.0, -5.0)
+    plan = (
+        PlannedItem(1, 16, b, ((a, b),), 1.0),
+        PlannedItem(2, 16, c, ((b, c),), 1.0),
+    )
+    # Item 1, item 2, then a DO_JUMP back to item 1: flown straight from c to b.
+    points = np.array([[5.0, 0.0, -5.0], [10.0, 5.0, -5.0], [10.0, 5.0, -5.0]])
+    active = np.array([0, 1, 0])
+    err = tracking_errors(points, active, plan)
+    assert err.tolist() == [0.0, 0.0, 0.0]  # on the c-b line, not 5 m off the a-b leg

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import struct
 
+from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
 MAGIC_V2 = 0xFD
@@ -22,6 +23,14 @@ _HEADER = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sysid, compi
 _MAGIC = b"\xfd"
 CRC_EXTRA = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mavlink.mavlink_map.items()}
 """The CRC extra byte of every message of the common dialect, by id."""
+
+
+@njit(cache=True, error_model="numpy")
+def x25_accumulate(crc, b):
+    """One byte into MAVLink's CRC-16/MCRF4XX (X.25), as pymavlink's x25crc.accumulate (for compiled framing)."""
+    tmp = (b ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
 def crc16(data, initial: int = 0xFFFF) -> int:
@@ -78,4 +87,4 @@ def unpack_payload(data, start: int, length: int, unpacker: struct.Struct) -> tu
     return unpacker.unpack(bytes(data[start : start + length]) + bytes(size - length))
 
 
-__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "resequence", "unpack_payload", "mavlink"]
+__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]

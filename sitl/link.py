@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.fastmav import Framer, crc16
+from sitl.fastmav import Framer, crc16, x25_accumulate
 from sitl.frames import GeoOrigin
 
 SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
@@ -73,14 +73,6 @@ _COMPILED_STATE = sys.byteorder == "little"
 
 
 @njit(cache=True, error_model="numpy")
-def _x25_accumulate(crc, b):
-    """One byte into MAVLink's CRC-16/MCRF4XX (X.25), as pymavlink's x25crc.accumulate."""
-    tmp = (b ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-
-
-@njit(cache=True, error_model="numpy")
 def _put_frame(out, at, payload, size, seq, sysid, compid, msgid, crc_extra):
     """payload[:size] framed as an unsigned MAVLink 2 message at out[at:]; returns the end offset."""
     n = size
@@ -100,8 +92,8 @@ def _put_frame(out, at, payload, size, seq, sysid, compid, msgid, crc_extra):
     out[at + 10 : end] = payload[:n]
     crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
     for i in range(at + 1, end):
-        crc = _x25_accumulate(crc, out[i])
-    crc = _x25_accumulate(crc, crc_extra)
+        crc = x25_accumulate(crc, out[i])
+    crc = x25_accumulate(crc, crc_extra)
     out[end] = crc & 0xFF
     out[end + 1] = crc >> 8
     return end + 2

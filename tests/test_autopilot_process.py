@@ -910,3 +910,135 @@ def test_simulator_loss_and_recovery(tmp_path):
         if sitl is not None:
             sitl.stop()
     assert status == 0, f"autopilot exit status {status} after SIGINT\n{ap.tail()}"
+
+
+# ---------------------------------------------------------------------------- the state datagram's fast path
+
+
+def _frames(datagram: bytes) -> list[bytes]:
+    """The unsigned MAVLink 2 frames of a datagram, split by their length bytes."""
+    out, pos = [], 0
+    while pos < len(datagram):
+        end = pos + 12 + datagram[pos + 1]
+        out.append(datagram[pos:end])
+        pos = end
+    return out
+
+
+def _parse_frame_by_frame(link: SimLink, data: bytes, monkeypatch) -> tuple:
+    """``link._parse(data)`` with the compiled path switched off: the reference it must agree with."""
+    with monkeypatch.context() as m:
+        m.setattr(simlink_module, "_COMPILED_STATE", False)
+        return link._parse(data)
+
+
+def _same_state(a: tuple, b: tuple) -> None:
+    """Two (time_usec, Estimate) results are identical, every float bit for bit."""
+    assert a[0] == b[0] and type(a[0]) is int and type(b[0]) is int
+    ea, eb = a[1], b[1]
+    assert ea.t == eb.t and ea.t_us == eb.t_us == a[0]
+    for name in ("xi", "xi_dot", "xi_ddot", "eta", "nu"):
+        va, vb = getattr(ea, name), getattr(eb, name)
+        assert va.dtype == vb.dtype == np.float64 and va.tobytes() == vb.tobytes(), name
+
+
+import autopilot.mavlink.simlink as simlink_module  # noqa: E402 - the module whose switch the reference flips
+from autopilot.mavlink.simlink import _decode_state  # noqa: E402
+from sitl.fastmav import Framer  # noqa: E402
+
+
+def test_state_fast_path_is_the_frame_by_frame_decode_bit_for_bit(monkeypatch):
+    """Random states, many with zeros at the payloads' ends (MAVLink 2 truncates them): identical results."""
+    rng = np.random.default_rng(20240611)
+    enc = LinkEncoder(61)
+    link = SimLink(61, 40999)
+    truncated = Counter()
+    sizes = (63, 28, 28)  # HIGHRES_IMU, ATTITUDE, LOCAL_POSITION_NED payloads untruncated
+    try:
+        for k in range(1500):
+            v = rng.normal(0.0, 10.0 ** rng.integers(-3, 4), 15)
+            kind = k % 6
+            if kind == 1:
+                v[9:15] = 0.0  # position and velocity zero: LOCAL_POSITION_NED cut to its time
+            elif kind == 2:
+                v[rng.integers(0, 15) :] = 0.0  # zeros from a random field on
+            elif kind == 3:
+                v[:] = 0.0
+            elif kind == 4:  # float32's extremes: largest, subnormal, negative zero
+                v[rng.integers(0, 15, 4)] = rng.choice([3.4e38, -3.4e38, 1e-40, -1e-42, -0.0], 4)
+            t_us = int(rng.choice([0, 1000 * int(rng.integers(0, 10**7)), int(rng.integers(0, 2**63))]))
+            data = enc.state(t_us, v)
+            for i, frame in enumerate(_frames(data)):
+                truncated[i] += frame[1] < sizes[i]
+            ok, fast_t, fast_v = _decode_state(np.frombuffer(data, np.uint8), link.g)
+            assert ok and fast_t == t_us
+            ref = _parse_frame_by_frame(link, data, monkeypatch)
+            assert fast_v.tobytes() == np.concatenate([ref[1].xi, ref[1].xi_dot, ref[1].xi_ddot, ref[1].eta,
+                                                       ref[1].nu]).tobytes()  # fmt: skip
+            _same_state(link._parse(data), ref)
+        # ATTITUDE's own rates and times differ from HIGHRES_IMU's: the gyroscope is what both paths read.
+        att = Framer(mavlink.MAVLink_attitude_message).frame(7, 61, 25, 999, 0.1, 0.2, 0.3, 9.0, -8.0, 7.0)
+        for _ in range(20):
+            imu, _, lpos = _frames(enc.state(int(rng.integers(0, 2**40)), rng.normal(0.0, 3.0, 15)))
+            data = imu + att + lpos
+            assert _decode_state(np.frombuffer(data, np.uint8), link.g)[0]
+            ref = _parse_frame_by_frame(link, data, monkeypatch)
+            _same_state(link._parse(data), ref)
+            gyro = np.array(struct.unpack_from("<3f", imu, 10 + 20), np.float64)  # after time_usec, 3 accel
+            np.testing.assert_array_equal(ref[1].nu, body_from_frd(gyro))
+        # Non-finite fields (framed by struct on the SITL side) decode alike too.
+        data = enc.state(4000, [math.nan, math.inf, -math.inf] + [0.5] * 12)
+        assert _decode_state(np.frombuffer(data, np.uint8), link.g)[0]
+        _same_state(link._parse(data), _parse_frame_by_frame(link, data, monkeypatch))
+    finally:
+        link.close()
+    assert link.stats.malformed == 0 and link.stats.other == 0
+    # The truncation cases really occurred for each message (IMU always: its trailing id is 0).
+    assert truncated[0] == 1500 and truncated[1] >= 250 and truncated[2] >= 500, truncated
+
+
+def test_state_fast_path_rejects_other_datagrams_and_the_fallback_is_unchanged(monkeypatch):
+    """Corrupted, cut, reordered, signed or mixed datagrams: the compiled check says no, _parse acts as before."""
+    enc = LinkEncoder(61)
+    good = enc.state(12_000, [0.1, -0.2, -9.7, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3, 1.0, 2.0, -3.0, 0.4, 0.5, 0.6])
+    imu, att, lpos = _frames(good)
+
+    def flipped(at: int) -> bytes:
+        b = bytearray(good)
+        b[at] ^= 0x10
+        return bytes(b)
+
+    signed = bytearray(att)
+    signed[2] = 0x01  # incompat flags: signed (no signature follows, and the CRC no longer matches)
+    cases = {
+        # name: (datagram, state expected from the fallback, malformed counted by the fallback)
+        "imu payload": (flipped(20), False, 2),  # bad CRC, then a state without its IMU part
+        "att crc": (flipped(len(imu) + len(att) - 1), False, 2),
+        "lpos msgid": (flipped(len(imu) + len(att) + 7), False, 2),
+        "magic": (flipped(0), False, 1),  # nothing after a bad first byte is parsed
+        "cut": (good[:-1], False, 2),
+        "cut header": (good[: len(imu) + 5], False, 2),
+        "empty": (b"", False, 0),
+        "trailing byte": (good + b"\x00", True, 1),
+        "reordered": (att + imu + lpos, True, 0),
+        "duplicate part": (imu + att + att + lpos, True, 0),
+        "signed": (imu + bytes(signed) + lpos, False, 3),  # its CRC, the bytes after, no state
+        "with origin": (enc.heartbeat_origin(0, DEFAULT_HOME) + good, True, 0),
+    }
+    fast, ref = SimLink(61, 40998), SimLink(61, 40997)
+    try:
+        assert _decode_state(np.frombuffer(good, np.uint8), fast.g)[0]
+        reference_state = fast._parse(good)
+        for name, (data, has_state, malformed) in cases.items():
+            assert not _decode_state(np.frombuffer(data, np.uint8), fast.g)[0], name
+            before = fast.stats.malformed, ref.stats.malformed
+            got, want = fast._parse(data), _parse_frame_by_frame(ref, data, monkeypatch)
+            assert fast.stats.malformed - before[0] == ref.stats.malformed - before[1] == malformed, name
+            assert (got is not None) == (want is not None) == has_state, name
+            if has_state:
+                _same_state(got, want)
+                _same_state(got, reference_state)  # the same state whatever its packaging
+        assert fast.stats == ref.stats and fast.origin == ref.origin == DEFAULT_HOME
+    finally:
+        fast.close()
+        ref.close()

@@ -10,9 +10,12 @@ The per-period path is framed and parsed here directly from pymavlink's
 message definitions (payload layout, CRC extra), not through pymavlink's
 generic parser: ``MAVLink.parse_buffer`` costs ~21 us for the state datagram,
 the direct path ~4 us, and the whole budget for both processes is ~100 us
-per period. Every frame's CRC is still checked; anything that is not a
-well-formed MAVLink 2 frame is dropped and counted (``stats.malformed``).
-Frames other than the three state messages go through pymavlink's decoder.
+per period. A datagram that is exactly the three unsigned state frames (every
+period's) is checked and decoded in one compiled call, ``_decode_state``
+(~1 us); any other datagram takes the frame-by-frame path. Every frame's CRC
+is still checked; anything that is not a well-formed MAVLink 2 frame is
+dropped and counted (``stats.malformed``). Frames other than the three state
+messages go through pymavlink's decoder.
 
 Also handled here: GPS_GLOBAL_ORIGIN (the home position), the relay of the
 SIM_* parameters (PARAM_SET to the SITL, checked by its PARAM_VALUE answer and
@@ -26,6 +29,7 @@ import logging
 import math
 import socket
 import struct
+import sys
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -36,7 +40,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight import Estimate
 from sitl.equations import rotation_matrix
-from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload
+from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload, x25_accumulate
 from sitl.frames import GeoOrigin, wrap_pi
 
 log = logging.getLogger(__name__)
@@ -65,6 +69,15 @@ _ATT = mavlink.MAVLink_attitude_message
 _LPOS = mavlink.MAVLink_local_position_ned_message
 _HIL = mavlink.MAVLink_hil_actuator_controls_message
 _HIL_FRAMER = Framer(_HIL)
+# _decode_state reads these wire layouts (pymavlink's struct formats) through typed views of a scratch
+# buffer, so it also needs MAVLink's (little-endian) byte order to be the machine's.
+_STATE_WIRE = {_IMU: "<Q" + "f" * 13 + "HB", _ATT: "<I" + "f" * 6, _LPOS: "<I" + "f" * 6}
+for _cls, _fmt in _STATE_WIRE.items():
+    if _cls.unpacker.format != _fmt:
+        raise ImportError(f"SimLink decodes {_cls.msgname} as {_fmt}; pymavlink now says {_cls.unpacker.format}")
+del _cls, _fmt
+_COMPILED_STATE = sys.byteorder == "little"
+_new_tuple = tuple.__new__
 
 
 @dataclass
@@ -148,6 +161,7 @@ class SimLink:
         self.origin: GeoOrigin | None = None
         self.last_time_usec: int | None = None
         _model_state(0.0, 0.0, -g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, g)  # compile now, not in flight
+        _decode_state(np.frombuffer(b"", np.uint8), self.g)  # the read-only view recv's bytes give
 
     # ------------------------------------------------------------------ socket
 
@@ -212,6 +226,10 @@ class SimLink:
 
     def _parse(self, data: bytes) -> tuple[int, Estimate] | None:
         """Split one datagram into frames; returns the state it carries, if any."""
+        if _COMPILED_STATE:
+            ok, t_usec, v = _decode_state(np.frombuffer(data, np.uint8), self.g)
+            if ok:
+                return t_usec, _to_estimate(t_usec, v)
         n = len(data)
         pos = 0
         imu = att = lpos = None
@@ -250,7 +268,7 @@ class SimLink:
         """The model-frame estimate (x N, y W, z up) from the MAVLink NED/FRD fields."""
         v = _model_state(imu[1], imu[2], imu[3], imu[4], imu[5], imu[6], att[1], att[2], att[3],
                          lpos[1], lpos[2], lpos[3], lpos[4], lpos[5], lpos[6], self.g)  # fmt: skip
-        return Estimate(imu[0] * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], imu[0])
+        return _to_estimate(imu[0], v)
 
     def _other(self, frame: bytearray) -> None:
         try:
@@ -380,6 +398,75 @@ def _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, 
     out[9], out[10], out[11] = phi, theta, psi
     out[12], out[13], out[14] = gx, -gy, -gz
     return out
+
+
+def _to_estimate(t_usec: int, v: np.ndarray) -> Estimate:
+    """The Estimate of _model_state's 15 floats at HIGHRES_IMU.time_usec ``t_usec``."""
+    # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
+    return _new_tuple(Estimate, (t_usec * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], t_usec))
+
+
+_IMU_ID, _IMU_CRC_EXTRA, _IMU_SIZE = _IMU.id, _IMU.crc_extra, _IMU.unpacker.size
+_ATT_ID, _ATT_CRC_EXTRA, _ATT_SIZE = _ATT.id, _ATT.crc_extra, _ATT.unpacker.size
+_LPOS_ID, _LPOS_CRC_EXTRA, _LPOS_SIZE = _LPOS.id, _LPOS.crc_extra, _LPOS.unpacker.size
+
+
+@njit(cache=True, error_model="numpy")
+def _state_frame(buf, at, msgid, crc_extra, size, payload):
+    """Check the unsigned MAVLink 2 frame of ``msgid`` at buf[at:]; returns its end offset, or -1.
+
+    On success payload[:size] holds its payload with the trailing zeros MAVLink 2 truncated restored
+    (bytes past the payload length read as zero; a longer payload's extra bytes are ignored, as
+    struct's unpack_from does).
+    """
+    if buf.size - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:  # magic; incompat flags 0 = unsigned
+        return -1
+    plen = np.int64(buf[at + 1])
+    end = at + 12 + plen
+    if end > buf.size:
+        return -1
+    if np.int64(buf[at + 7]) | (np.int64(buf[at + 8]) << 8) | (np.int64(buf[at + 9]) << 16) != msgid:
+        return -1
+    crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
+    for i in range(at + 1, end - 2):
+        crc = x25_accumulate(crc, buf[i])
+    crc = x25_accumulate(crc, crc_extra)
+    if crc != np.int64(buf[end - 2]) | (np.int64(buf[end - 1]) << 8):
+        return -1
+    n = min(plen, size)
+    payload[:] = 0
+    payload[:n] = buf[at + 10 : at + 10 + n]
+    return end
+
+
+@njit(cache=True, error_model="numpy")
+def _decode_state(buf, g):
+    """(True, time_usec, _model_state's 15 floats) if buf is exactly HIGHRES_IMU, ATTITUDE, LOCAL_POSITION_NED.
+
+    Each frame unsigned, with a valid CRC, in that order and nothing else; otherwise (False, 0, empty)
+    and the caller parses the datagram frame by frame (which counts what is malformed). The fields
+    are those _parse takes from the unpacked payloads (float32 widened exactly to float64).
+    """
+    payload = np.empty(64, np.uint8)  # the largest payload (63), in a size every typed view fits whole
+    f32, u64 = payload.view(np.float32), payload.view(np.uint64)
+    fail = (False, np.uint64(0), np.empty(0))
+    at = _state_frame(buf, 0, _IMU_ID, _IMU_CRC_EXTRA, _IMU_SIZE, payload)
+    if at < 0:
+        return fail
+    # HIGHRES_IMU "<Q13f...": time_usec, then xacc, yacc, zacc, xgyro, ygyro, zgyro at floats 2..7.
+    t_usec = u64[0]
+    ax, ay, az = np.float64(f32[2]), np.float64(f32[3]), np.float64(f32[4])
+    gx, gy, gz = np.float64(f32[5]), np.float64(f32[6]), np.float64(f32[7])
+    at = _state_frame(buf, at, _ATT_ID, _ATT_CRC_EXTRA, _ATT_SIZE, payload)
+    if at < 0:
+        return fail
+    roll, pitch, yaw = np.float64(f32[1]), np.float64(f32[2]), np.float64(f32[3])  # after time_boot_ms
+    at = _state_frame(buf, at, _LPOS_ID, _LPOS_CRC_EXTRA, _LPOS_SIZE, payload)
+    if at != buf.size:  # -1, or more after the three frames
+        return fail
+    x, y, z = np.float64(f32[1]), np.float64(f32[2]), np.float64(f32[3])
+    vx, vy, vz = np.float64(f32[4]), np.float64(f32[5]), np.float64(f32[6])
+    return True, t_usec, _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, g)
 
 
 def _param_name(raw) -> str:

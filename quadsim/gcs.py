@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import queue
 import struct
+import socket
 import threading
 import time
 from contextlib import contextmanager
@@ -183,6 +184,10 @@ class GroundStation:
         self._on_statustext = on_statustext
         self._tlog: BinaryIO | None = open(tlog, "wb") if tlog is not None else None
         self.mav = mavutil.mavlink_connection(address, source_system=source_system, source_component=source_component)
+        port = getattr(self.mav, "port", None)
+        if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
+            # At a high speed-up telemetry comes in bursts; a large buffer rides out a slow moment of this reader.
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
         self._tlog_lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._cond = threading.Condition()

@@ -648,6 +648,9 @@ class Gcs:
 
     def __init__(self, port: int, procs: list[Proc]) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250, source_component=190)
+        # The vehicle runs at speed-up 0 (~40x): a large receive buffer, so that this pure-Python
+        # reader falling behind for a moment does not drop datagrams that rate tests then miss.
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
         self.procs = procs
         self.sim_ms = -1
         """Simulated time of the newest message that carries one (time_boot_ms)."""

@@ -339,12 +339,6 @@ class SimLink:
         """True while states arrive (the last one less than HEALTH_TIMEOUT_S ago, wall clock)."""
         return self._healthy
 
-    def seconds_since_state(self) -> float:
-        """Wall-clock seconds since the last state (inf before the first)."""
-        if self._last_state_wall is None:
-            return math.inf
-        return self._clock() - self._last_state_wall
-
     def tick(self) -> None:
         """Wall-clock duties: health, the hello HEARTBEAT while silent, parameter re-sends."""
         now = self._clock()

@@ -404,14 +404,24 @@ def test_offboard_setpoints():
     np.testing.assert_allclose(calls[3][1], ned_from_model(h.flight.estimate.xi) + [1.0, 0.0, -1.0])
     assert h.sent == []  # setpoints are not acknowledged
     for bad in (
-        _setpoint(2552, mavlink.MAV_FRAME_BODY_NED),
-        _setpoint(2552, mavlink.MAV_FRAME_BODY_OFFSET_NED),
+        _setpoint(2552, mavlink.MAV_FRAME_BODY_NED + 100),  # no such frame
+        _setpoint(2552, mavlink.MAV_FRAME_GLOBAL),  # not a local frame
         _setpoint(0b110111111011),  # only z of the position
         _setpoint(0b110111111111 & ~(64 | 128 | 256)),  # acceleration only
         _setpoint(2552, pos=(NAN, 0.0, 0.0)),
     ):
         h.proto.handle(bad, "m")
     assert len(h.flight.calls) == 4 and h.proto.dropped == 5
+
+
+def test_body_frame_setpoints_turn_with_the_heading():
+    h = Harness()
+    h.flight.estimate = h.flight.estimate._replace(eta=np.array([0.0, 0.0, -math.pi / 2]))  # heading east (NED yaw +90 deg)
+    h.proto.handle(_setpoint(2503, mavlink.MAV_FRAME_BODY_NED, vel=(1.0, 0.0, 0.0)), "m")  # MAVSDK set_velocity_body
+    np.testing.assert_allclose(h.flight.calls[-1][2], [0.0, 1.0, 0.0], atol=1e-12)  # forward = east
+    h.proto.handle(_setpoint(2552, mavlink.MAV_FRAME_BODY_OFFSET_NED, pos=(2.0, 0.0, -1.0)), "m")
+    here = ned_from_model(h.flight.estimate.xi)
+    np.testing.assert_allclose(h.flight.calls[-1][1], here + [0.0, 2.0, -1.0], atol=1e-12)  # 2 m ahead, 1 m up
 
 
 # --------------------------------------------------------------------------- FTP and STATUSTEXT

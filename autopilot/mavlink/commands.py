@@ -418,7 +418,8 @@ class CommandProtocol:
         use_pos = not mask & _IGNORE_POS
         use_vel = not mask & _IGNORE_VEL
         partial = (mask & _IGNORE_POS) not in (0, _IGNORE_POS) or (mask & _IGNORE_VEL) not in (0, _IGNORE_VEL)
-        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED) or partial:
+        body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD)
+        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED) and not body or partial:
             self.dropped += 1
             return
         if not (use_pos or use_vel):
@@ -430,11 +431,22 @@ class CommandProtocol:
         if (pos is not None and not np.all(np.isfinite(pos))) or (vel is not None and not np.all(np.isfinite(vel))):
             self.dropped += 1
             return
-        if pos is not None and frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
-            est = self.flight.estimate
+        est = self.flight.estimate
+        if body or frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
             if est is None:
                 self.dropped += 1
                 return
+        if body:
+            # Body frames (MAVSDK's set_velocity_body): forward/right/down about the current heading,
+            # as PX4 reads them (rotated by yaw only). BODY_NED positions are plain local NED.
+            heading = -float(est.eta[2])  # NED yaw from the model's psi (CONVENTIONS.md)
+            c, s_ = math.cos(heading), math.sin(heading)
+            rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+            if vel is not None:
+                vel = rot @ vel
+            if pos is not None and frame != mavlink.MAV_FRAME_BODY_NED:
+                pos = ned_from_model(est.xi) + rot @ pos
+        if pos is not None and frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
             pos = ned_from_model(est.xi) + pos
         yaw = None if mask & _IGNORE_YAW or not math.isfinite(msg.yaw) else float(msg.yaw)
         self.flight.offboard_setpoint(pos, vel, yaw, self._clock())

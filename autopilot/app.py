@@ -23,12 +23,10 @@ Time spent per control period is measured (``LoopStats``) and printed at exit.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import selectors
 import signal
 import socket
-import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -46,7 +44,7 @@ from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
 from autopilot.mavlink.simlink import SITL_BASE_PORT, SimLink
 from autopilot.mavlink.telemetry import Telemetry
-from autopilot.parameters import ParamError, ParamStore
+from autopilot.parameters import ParamError, ParamStore, f32
 from autopilot.storage import StateDir
 
 log = logging.getLogger(__name__)
@@ -240,7 +238,7 @@ class AutopilotApp:
         """The SITL's applied value of a SIM_* parameter: keep the vehicle's copy in step."""
         if name not in self.store or not self.store.definition(name).relay_to_sitl:
             return
-        if _f32(self.store.get(name)) == _f32(value):
+        if f32(self.store.get(name)) == f32(value):
             return
         try:
             self.store.set(name, value, persist=False)  # the simulator's own change (an event ended) is not the user's
@@ -432,8 +430,3 @@ def _cpu_seconds() -> float:
     return t.user + t.system
 
 
-def _f32(x: float) -> float:
-    try:
-        return struct.unpack("<f", struct.pack("<f", x))[0]
-    except OverflowError:
-        return math.copysign(math.inf, x)

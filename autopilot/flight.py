@@ -226,22 +226,10 @@ class _Goto(_Task):
         self.psi = psi
         self.radius = radius
         self.target = np.array(leg.end, dtype=float)
-        self._start = leg.start.tolist()
-        self._unit = leg.direction.tolist()
 
     def reference(self, t: float) -> Reference:
-        # Leg.reference's arithmetic on plain floats (it runs every control step).
-        leg = self.leg
-        if t >= leg.t_end:
-            return Reference(tuple(self.target.tolist()), _ZERO, _ZERO, self.psi)
-        s, v, a, _, _ = leg.profile.at(t - leg.t0)
-        u, p0 = self._unit, self._start
-        return Reference(
-            (p0[0] + s * u[0], p0[1] + s * u[1], p0[2] + s * u[2]),
-            (v * u[0], v * u[1], v * u[2]),
-            (a * u[0], a * u[1], a * u[2]),
-            self.psi,
-        )
+        pos, vel, acc = self.leg.motion(t)
+        return Reference(pos, vel, acc, self.psi)
 
     def update(self, est: Estimate) -> bool:
         return float(np.linalg.norm(est.xi - self.target)) <= self.radius

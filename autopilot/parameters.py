@@ -121,7 +121,7 @@ def _fmt(x: float) -> str:
     return f"{x:g}"
 
 
-def _f32(x: float) -> float:
+def f32(x: float) -> float:
     """x rounded to float32, as a ground station sees it (inf beyond float32's range)."""
     try:
         return struct.unpack("<f", struct.pack("<f", x))[0]
@@ -343,7 +343,7 @@ class ParamStore:
         i = self.index_of(name)
         v = self.validate(name, value)
         d = PARAMS[i]
-        if d.ptype == REAL32 and _f32(v) == _f32(self._values[i]):
+        if d.ptype == REAL32 and f32(v) == f32(self._values[i]):
             v = self._values[i]
         self._values[i] = v
         if persist and not d.trigger:
@@ -471,7 +471,7 @@ def _coerce(d: ParamDef, value: object) -> float:
             raise ParamError(f"{d.name}: {_fmt(v)} is out of range {d.range_text}")
         return v
     # A ground station holds float32: the bound it read back must be accepted, so compare in float32.
-    if not _f32(d.min) <= _f32(v) <= _f32(d.max):
+    if not f32(d.min) <= f32(v) <= f32(d.max):
         raise ParamError(f"{d.name}: {_fmt(v)} is out of range {d.range_text}")
     return min(max(v, d.min), d.max)
 

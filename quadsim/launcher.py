@@ -26,20 +26,16 @@ from collections import deque
 from pathlib import Path
 from typing import IO, Callable, Sequence
 
+from autopilot.mavlink.links import API_BASE_PORT, GCS_PORT
 from quadsim.gcs import GcsError, GroundStation
 from sitl.frames import DEFAULT_HOME, GeoOrigin, parse_home
+from sitl.link import SITL_BASE_PORT
 
 try:
     import fcntl
 except ImportError:  # pragma: no cover - Windows: no cross-process reservation
     fcntl = None  # type: ignore[assignment]
 
-SITL_BASE_PORT = 4560
-"""The simulator of instance N binds 127.0.0.1:(4560 + N)."""
-API_BASE_PORT = 14540
-"""The autopilot of instance N sends to 127.0.0.1:(14540 + N) (MAVSDK, scripts)."""
-GCS_PORT = 14550
-"""Every autopilot sends to 127.0.0.1:14550 (QGroundControl, MAVProxy)."""
 MAX_INSTANCE = 254
 """System id N + 1 must fit MAVLink's 1..255."""
 

@@ -677,7 +677,7 @@ def section51(progress: bool = True) -> SectionResult:
              f"same ({prof.distance:.3f} m planned)", f"max |x_sim - x_plan| = {err_x * 1000:.3f} mm over "
              f"{S5_SECONDS:g} s", "< 1 % of the planned distance (6.7 mm, below the figure's resolution)",
              err_x < 0.01 * prof.distance,
-             f"open loop: w sample i held over [t_i, t_i + dt]; angle rates by np.gradient (ERRATA E7, E8, E9 used)",
+             "open loop: w sample i held over [t_i, t_i + dt]; angle rates by np.gradient (ERRATA E7, E8, E9 used)",
              err_x),
         _row(S, "yz_zero", "Fig. 12", "the positions y and z stay as zeroes", "0", f"max |y|, |z| = {yz * 1000:.3f} mm",
              "< 1 mm", yz < 1e-3, "", yz),

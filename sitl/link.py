@@ -30,6 +30,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl.fastmav import Framer, crc16, x25_accumulate
 from sitl.frames import GeoOrigin
 
+SITL_BASE_PORT = 4560
+"""The SITL of instance N listens on 127.0.0.1:(SITL_BASE_PORT + N) (CONVENTIONS.md)."""
 SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
 """The SITL's component id on the simulator link (25)."""
 IMU_FIELDS_UPDATED = 0x3F

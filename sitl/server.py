@@ -30,6 +30,7 @@ from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validat
 from sitl.equations import euler_from_rotation, rotation_matrix, w_eta
 from sitl.frames import DEFAULT_HOME, GeoOrigin
 from sitl.link import (
+    SITL_BASE_PORT,
     SITL_COMPONENT_ID,
     ActuatorControls,
     LinkDecoder,
@@ -45,8 +46,6 @@ from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 """HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle: the environment clock starts on the first one."""
 
-BASE_PORT = 4560
-"""The SITL of instance N listens on 127.0.0.1:(BASE_PORT + N) (CONVENTIONS.md)."""
 RESEND_INTERVAL_S = 0.5
 """Wall-clock seconds without an answer after which the last state (and a heartbeat) is re-sent."""
 WARNING_BUDGET = 20
@@ -127,7 +126,7 @@ class ServerConfig:
     """How one simulator process runs."""
 
     instance: int = 0
-    """Instance N: vehicle N+1 (MAVLink system id N+1), port BASE_PORT + N."""
+    """Instance N: vehicle N+1 (MAVLink system id N+1), port SITL_BASE_PORT + N."""
     rate: int = 250
     """Control (lockstep) rate, Hz; the period must be a whole number of microseconds."""
     physics_rate: int = 1000
@@ -143,7 +142,7 @@ class ServerConfig:
     seed: int = 0
     """Root of every random draw (numpy SeedSequence)."""
     port: int | None = None
-    """UDP port to bind; None = BASE_PORT + instance."""
+    """UDP port to bind; None = SITL_BASE_PORT + instance."""
     host: str = "127.0.0.1"
     """Address to bind (the simulator link is loopback only)."""
     scenario: Scenario | None = None
@@ -175,7 +174,7 @@ class ServerConfig:
 
     @property
     def bind_port(self) -> int:
-        return self.port if self.port is not None else BASE_PORT + self.instance
+        return self.port if self.port is not None else SITL_BASE_PORT + self.instance
 
     @property
     def system_id(self) -> int:

@@ -280,3 +280,14 @@ def test_scalar_evaluation_matches_the_vectorised_one():
     vectorised = np.array(prof.all(t)).T
     scalar = np.array([prof.at(x) for x in t])
     assert np.allclose(scalar, vectorised, rtol=0, atol=1e-12)
+
+
+def test_leg_motion_is_reference_on_floats():
+    from autopilot.trajectory.jounce import Leg
+
+    leg = Leg.plan(np.array([1.0, -2.0, 3.0]), np.array([6.0, 2.0, 5.0]), 10.0, 2.0, 1.5)
+    for t in np.linspace(9.0, leg.t_end + 1.0, 97):
+        pos, vel, acc = leg.motion(t)
+        ref = leg.reference(t)
+        assert np.allclose(pos, ref.pos, atol=1e-12) and np.allclose(vel, ref.vel, atol=1e-12)
+        assert np.allclose(acc, ref.acc, atol=1e-12)

@@ -33,7 +33,7 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.fastmav import IFLAG_SIGNED, MAGIC_V2, crc16, resequence  # noqa: F401 - re-exported for the links
+from sitl.fastmav import IFLAG_SIGNED, MAGIC_V2, resequence
 
 log = logging.getLogger(__name__)
 

@@ -45,7 +45,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mission import (
     Mission,
-    MissionItem,
     check_item,
     check_mission,
     item_from_message,

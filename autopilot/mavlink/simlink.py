@@ -28,7 +28,6 @@ from __future__ import annotations
 import logging
 import math
 import socket
-import struct
 import sys
 import time
 from dataclasses import dataclass
@@ -42,13 +41,10 @@ from autopilot.flight import Estimate
 from sitl.equations import rotation_matrix
 from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload, x25_accumulate
 from sitl.frames import GeoOrigin, wrap_pi
+from sitl.link import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - SITL_BASE_PORT re-exported for app/cli
 
 log = logging.getLogger(__name__)
 
-SITL_BASE_PORT = 4560
-"""The SITL of instance N listens on 127.0.0.1:(4560 + N) (CONVENTIONS.md)."""
-SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
-"""The SITL's component id on the simulator link (25)."""
 HEALTH_TIMEOUT_S = 1.0
 """Wall-clock seconds without a state after which the simulator link is unhealthy."""
 RECONNECT_GAP_S = 1.0

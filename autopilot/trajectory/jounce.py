@@ -236,6 +236,9 @@ class Leg:
         object.__setattr__(self, "end", end)
         object.__setattr__(self, "t0", float(self.t0))
         object.__setattr__(self, "_unit", (end - start) / length if length > 0.0 else np.zeros(3))
+        object.__setattr__(self, "_unit_py", tuple(self._unit.tolist()))  # type: ignore[attr-defined]
+        object.__setattr__(self, "_start_py", tuple(start.tolist()))
+        object.__setattr__(self, "_end_py", tuple(end.tolist()))
 
     @classmethod
     def plan(cls, start, end, t0: float, v_max: float, a_max: float, j_max: float | None = None) -> "Leg":
@@ -270,6 +273,16 @@ class Leg:
         s, v, a, j, sn = self.profile.at(t - self.t0)
         u = self._unit  # type: ignore[attr-defined]
         return TrajectoryPoint(t, self.start + s * u, v * u, a * u, j * u, sn * u)
+
+    def motion(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+        """(pos, vel, acc) at time t as plain float 3-tuples: ``reference`` without arrays, for a 250 Hz loop."""
+        t = float(t)
+        if t >= self.t_end:
+            end = self._end_py  # type: ignore[attr-defined]
+            return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        s, v, a, _, _ = self.profile.at(t - self.t0)
+        (ux, uy, uz), (x0, y0, z0) = self._unit_py, self._start_py  # type: ignore[attr-defined]
+        return (x0 + s * ux, y0 + s * uy, z0 + s * uz), (v * ux, v * uy, v * uz), (a * ux, a * uy, a * uz)
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc, jerk, snap), each (N, 3), at the times t (N,), clamped like ``reference``."""

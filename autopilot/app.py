@@ -42,14 +42,15 @@ from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, 
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
-from autopilot.mavlink.simlink import SITL_BASE_PORT, SimLink
+from autopilot.mavlink.simlink import SimLink
 from autopilot.mavlink.telemetry import Telemetry
 from autopilot.parameters import ParamError, ParamStore, f32
 from autopilot.storage import StateDir
+from quadcore.wire.ports import AUTOPILOT_COMPONENT_ID as COMPONENT_ID
+from quadcore.wire.ports import SITL_BASE_PORT
 
 log = logging.getLogger(__name__)
 
-COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 WALL_TICK_S = 0.005
 """Period of the wall-clock duties (parameter streams are paced in 10 ms chunks)."""
 SELECT_TIMEOUT_S = 0.05
@@ -75,7 +76,7 @@ class AppConfig:
     """How one autopilot process is set up (the command line, checked)."""
 
     instance: int = 0
-    """Instance N: system id N + 1, default ports from N (CONVENTIONS.md)."""
+    """Instance N: system id N + 1, default ports from N (docs/conventions.md)."""
     endpoints: tuple[Endpoint, ...] | None = None
     """Ground-station links; None = the default ones (14550 and 14540 + N)."""
     profile: Profile = Profile.PX4

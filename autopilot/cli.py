@@ -16,7 +16,7 @@ from pathlib import Path
 
 from autopilot.mavlink.links import Endpoint, default_endpoints, parse_endpoint
 from autopilot.mavlink.modes import Profile
-from autopilot.mavlink.simlink import SITL_BASE_PORT
+from quadcore.wire.ports import SITL_BASE_PORT
 
 
 def _instance(text: str) -> int:

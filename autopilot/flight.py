@@ -26,8 +26,8 @@ from autopilot.control.allocation import allocate
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
 from autopilot.mission import Mission, MissionItem, item_position_ned
 from autopilot.trajectory.jounce import Leg
-from sitl.frames import GeoOrigin, model_from_ned, ned_from_model, wrap_pi
-from sitl.params import VehicleParams
+from quadcore.frames import GeoOrigin, model_from_ned, ned_from_model, wrap_pi
+from quadcore.model.params import VehicleParams
 
 # MAVLink constants used here (values from common.xml).
 MAV_RESULT_ACCEPTED = 0

@@ -27,7 +27,7 @@ from typing import Any, Iterable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.frames import GeoOrigin
+from quadcore.frames import GeoOrigin
 
 INT32_MAX = 2**31 - 1
 """x / y value meaning "not given" (common.xml: NaN or INT32_MAX mark optional values)."""

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Iterator
 from autopilot.control.integrated_pd import IntegratedPDGains
 from autopilot.control.pd import StabilizationGains
 from autopilot.storage import StateDir
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 if TYPE_CHECKING:
     from autopilot.flight import FlightSettings
@@ -236,8 +236,8 @@ _PX4 = (
 
 
 def _sim_params() -> tuple[ParamDef, ...]:
-    """The simulator's SIM_* table (sitl.environment.SIM_PARAMS) as parameters relayed to the SITL."""
-    from sitl.environment import SIM_PARAMS
+    """The simulator's SIM_* table (quadcore.sim_params.SIM_PARAMS) as parameters relayed to the SITL."""
+    from quadcore.sim_params import SIM_PARAMS
 
     defs = []
     for sp in SIM_PARAMS:

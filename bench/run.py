@@ -31,8 +31,8 @@ def _median_runs(fn, repeats: int = REPEATS) -> tuple[float, list[float]]:
 
 def bench_physics() -> None:
     """RK4 steps per second of one vehicle, loop inside the compiled kernel."""
-    from sitl.model import QuadModel
-    from sitl.params import Formulation, ModelOptions
+    from quadcore.model.quadmodel import QuadModel
+    from quadcore.model.params import Formulation, ModelOptions
 
     print("## physics: RK4 steps/s, one vehicle, one core")
     for formulation, n in ((Formulation.QUATERNION, 2_000_000), (Formulation.NEWTON_EULER, 200_000), (Formulation.EULER_LAGRANGE, 100_000)):

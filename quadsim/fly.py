@@ -48,7 +48,7 @@ from autopilot.mission import (
 )
 from quadsim.gcs import GcsError, GroundStation, ParamError, VehicleTimeout, load_mission
 from quadsim.launcher import VehicleProcesses, VehicleStartError
-from sitl.frames import GeoOrigin
+from quadcore.frames import GeoOrigin
 
 DEFAULT_OUT = Path("out/fly")
 TRACK_RATE_HZ = 25.0

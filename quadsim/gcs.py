@@ -12,7 +12,7 @@ vehicle's own time stamps (``time_boot_ms``), so they mean the same at any speed
 cap and a stall detector keep a dead or frozen vehicle from hanging the caller. Protocol retries
 (command acks, mission transfer, parameters) are on the wall clock, as the protocols define them.
 
-The vehicle's identity is PX4's (CONVENTIONS.md): HEARTBEAT autopilot 12, PX4 custom_mode
+The vehicle's identity is PX4's (docs/conventions.md): HEARTBEAT autopilot 12, PX4 custom_mode
 ``(main << 16) | (sub << 24)``, mission seq 0 is the first real item.
 """
 
@@ -32,7 +32,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from autopilot.mission import Mission, MissionItem, load_wpl
-from sitl.frames import GeoOrigin
+from quadcore.frames import GeoOrigin
 
 mavlink = mavutil.mavlink
 

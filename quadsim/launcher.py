@@ -1,7 +1,7 @@
 """Start and stop one simulated vehicle: the simulator and the autopilot process, like sim_vehicle.py.
 
 ``VehicleProcesses`` runs ``python -m sitl`` and ``python -m autopilot`` for one instance N
-(vehicle N+1, simulator port 4560+N, API port 14540+N, CONVENTIONS.md), with their output in log
+(vehicle N+1, simulator port 4560+N, API port 14540+N, docs/conventions.md), with their output in log
 files, and opens a private ground-station link to the autopilot (a ``GroundStation`` on a free UDP
 port, given to the autopilot as ``--out udpout:127.0.0.1:PORT``). It waits until the vehicle
 heartbeats there. ``stop()`` ends both processes (SIGTERM, then SIGKILL after a timeout); it runs
@@ -26,10 +26,10 @@ from collections import deque
 from pathlib import Path
 from typing import IO, Callable, Sequence
 
-from autopilot.mavlink.links import API_BASE_PORT, GCS_PORT
+from quadcore.wire.ports import API_BASE_PORT, GCS_PORT
 from quadsim.gcs import GcsError, GroundStation
-from sitl.frames import DEFAULT_HOME, GeoOrigin, parse_home
-from sitl.link import SITL_BASE_PORT
+from quadcore.frames import DEFAULT_HOME, GeoOrigin, parse_home
+from quadcore.wire.ports import SITL_BASE_PORT
 
 try:
     import fcntl
@@ -150,7 +150,7 @@ class VehicleProcesses:
     """The simulator and autopilot processes of one vehicle, with a ground-station link to it.
 
     ``instance``: None picks a free one. ``speedup``: simulated seconds per wall second (0 = as
-    fast as possible). ``home``: ``"LAT,LON,ALT[,HDG]"`` (default: CONVENTIONS' home).
+    fast as possible). ``home``: ``"LAT,LON,ALT[,HDG]"`` (default: the home of docs/conventions.md).
     ``seed``: the simulator's random seed. ``scenario``: a scenario TOML file for the simulator.
     ``state_dir``: the autopilot's persistent state folder; None uses a fresh temporary folder
     (removed at stop), so every start has default parameters and no mission. ``out``: extra

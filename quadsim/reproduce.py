@@ -2,7 +2,7 @@
 
 ``quad-sim reproduce [SECTION ...] [--out DIR] [--seed N] [--no-progress]``
 (or ``python -m quadsim.reproduce ...``) runs the experiments in-process on
-``sitl.model.QuadModel`` with the paper's dt = 1e-4 s and Table 1 parameters,
+``quadcore.model.quadmodel.QuadModel`` with the paper's dt = 1e-4 s and Table 1 parameters,
 draws the paper's figures (``quadsim.plots``) and writes ``results.json`` and
 ``results.md``: one row per statement of the paper with the paper's value,
 ours, and a verdict (reproduced / differs, and why where it differs).
@@ -40,10 +40,10 @@ from autopilot.control.pd import StabilizationGains, stabilization_pd
 from autopilot.trajectory.inverse import drag_compensated, feedforward_rotor_speeds
 from autopilot.trajectory.jounce import JounceProfile, Leg
 from quadsim import plots
-from sitl.dynamics import E_FORCE
-from sitl.equations import coriolis_C, jacobian_J, rotation_matrix, thrust_torques, w_eta
-from sitl.model import QuadModel, QuadState
-from sitl.params import Formulation, ModelOptions, VehicleParams
+from quadcore.model.dynamics import E_FORCE
+from quadcore.model.equations import coriolis_C, jacobian_J, rotation_matrix, thrust_torques, w_eta
+from quadcore.model.quadmodel import QuadModel, QuadState
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 
 DT = 1e-4
 """The paper's simulation interval, s (Section 3)."""
@@ -1124,7 +1124,7 @@ def results_markdown(report: Report) -> str:
     lines = [
         "# Reproduction of Luukkonen (2011), \"Modelling and control of quadcopter\"",
         "",
-        f"{n_ok} of {len(rows)} statements reproduced. Model: `sitl.model.QuadModel`, "
+        f"{n_ok} of {len(rows)} statements reproduced. Model: `quadcore.model.quadmodel.QuadModel`, "
         f"{FORMULATION.value} (ERRATA E6, E7), dt = {DT:g} s, Table 1 parameters, RK4; seed {report.seed}; "
         f"wall time {report.elapsed_s:.1f} s "
         f"({', '.join(f'{s.key}: {s.elapsed_s:.1f} s' for s in report.sections)}).",

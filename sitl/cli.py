@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from sitl.frames import DEFAULT_HOME, parse_home
-from sitl.params import Formulation
+from quadcore.frames import DEFAULT_HOME, parse_home
+from quadcore.model.params import Formulation
 
 
 def build_parser() -> argparse.ArgumentParser:

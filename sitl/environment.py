@@ -1,9 +1,9 @@
 """The simulated world around the vehicle: wind, turbulence, gusts, pushes, rotor faults, plant errors.
 
 Everything is driven by the SIM_* parameters (ArduPilot SITL's names and units where
-ArduPilot has them, CONVENTIONS.md "Simulator parameters"), so a ground station or a
+ArduPilot has them, docs/conventions.md "Simulator parameters"), so a ground station or a
 scenario file changes the world at run time. Once per control period the SITL server calls
-``Environment.step`` and holds the returned vector (``sitl.dynamics`` E_* layout) for that
+``Environment.step`` and holds the returned vector (``quadcore.model.dynamics`` E_* layout) for that
 period; ``plant_params`` is the vehicle the model integrates, which may differ from the one the
 autopilot believes in.
 
@@ -47,8 +47,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from sitl.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND, ENV_SIZE
-from sitl.params import VehicleParams
+from quadcore.sim_params import SIM_PARAM_BY_NAME, SIM_PARAMS, SimParamDef, validate_sim_param
+from quadcore.model.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND, ENV_SIZE
+from quadcore.model.params import VehicleParams
 
 if (E_WIND, E_FORCE, E_TORQUE, E_MUL, ENV_SIZE) != (0, 3, 6, 9, 13):  # Environment.step writes this layout
     raise ImportError("sitl.environment expects the E_* layout wind(3), force(3), torque(3), rotor multipliers(4)")
@@ -56,68 +57,6 @@ if (E_WIND, E_FORCE, E_TORQUE, E_MUL, ENV_SIZE) != (0, 3, 6, 9, 13):  # Environm
 FT = 0.3048
 """One foot, m (MIL-F-8785C states its turbulence scales in feet)."""
 
-
-@dataclass(frozen=True)
-class SimParamDef:
-    """One simulator parameter (a SIM_* name a ground station can set)."""
-
-    name: str
-    """Parameter id, at most 16 characters (MAVLink param_id)."""
-    default: float
-    """Value at start-up."""
-    min: float
-    """Smallest accepted value."""
-    max: float
-    """Largest accepted value."""
-    unit: str
-    """Unit of the value ("" when dimensionless)."""
-    description: str
-    """What it does, one line."""
-    integer: bool = False
-    """Only whole numbers are accepted (a bit mask)."""
-    trigger: bool = False
-    """Setting it starts an event (a push, a twist, a gust) and the simulator puts it back to its
-    default when the event is over: a parameter store should neither persist it nor re-send it on
-    reconnection (that would repeat the event)."""
-
-
-_P = SimParamDef
-SIM_PARAMS: tuple[SimParamDef, ...] = (
-    _P("SIM_WIND_SPD", 0.0, 0.0, 50.0, "m/s", "Steady wind speed"),
-    _P("SIM_WIND_DIR", 0.0, -360.0, 360.0, "deg", "Direction the steady wind blows from (0 = from North, 90 = East)"),
-    _P("SIM_WIND_DIR_Z", 0.0, -90.0, 90.0, "deg", "Vertical angle of the steady wind (as ArduPilot: > 0 blows up)"),
-    _P("SIM_WIND_TURB", 0.0, 0.0, 20.0, "m/s", "Turbulence intensity: sigma of the horizontal Dryden components"),
-    _P("SIM_GUST_SPD", 0.0, 0.0, 50.0, "m/s", "Peak speed of the 1-cosine discrete gust"),
-    _P("SIM_GUST_DIR", 0.0, -360.0, 360.0, "deg", "Direction the gust blows from (0 = from North)"),
-    _P("SIM_GUST_DUR", 1.0, 0.01, 60.0, "s", "Duration of the gust (peak at half of it)"),
-    _P("SIM_GUST_START", 0.0, -1.0, 1.0e7, "s",
-       "Sim time (> 0) at which a gust starts; -1 = now; 0 = none (reset to 0 when it ends)", trigger=True),
-    _P("SIM_SHOVE_X", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, North"),
-    _P("SIM_SHOVE_Y", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, East"),
-    _P("SIM_SHOVE_Z", 0.0, -100.0, 100.0, "m/s/s", "Push acceleration, Down"),
-    _P("SIM_SHOVE_TIME", 0.0, 0.0, 60000.0, "ms",
-       "Setting it pushes for this long, starting now (reset to 0 when done)", trigger=True),
-    _P("SIM_TWIST_X", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body forward"),
-    _P("SIM_TWIST_Y", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body right"),
-    _P("SIM_TWIST_Z", 0.0, -500.0, 500.0, "rad/s/s", "Twist angular acceleration about body down"),
-    _P("SIM_TWIST_TIME", 0.0, 0.0, 60000.0, "ms",
-       "Setting it twists for this long, starting now (reset to 0 when done)", trigger=True),
-    _P("SIM_FORCE_RND", 0.0, 0.0, 20.0, "N", "Sigma of a random horizontal force on each axis (paper Fig. 14)"),
-    _P("SIM_FORCE_TC", 1.0, 0.01, 600.0, "s", "The random force is resampled every SIM_FORCE_TC seconds"),
-    _P("SIM_ENGINE_FAIL", 0.0, 0.0, 15.0, "", "Bit mask of the rotors SIM_ENGINE_MUL applies to (bit 0 = rotor 1)",
-       integer=True),
-    _P("SIM_ENGINE_MUL", 1.0, 0.0, 1.0, "", "Thrust multiplier of the rotors in SIM_ENGINE_FAIL (0 = dead)"),
-    _P("SIM_PAYLOAD_KG", 0.0, 0.0, 5.0, "kg", "Extra mass at the centre of mass (inertia unchanged)"),
-    _P("SIM_THRUST_SCALE", 1.0, 0.1, 3.0, "", "Multiplies the plant's lift constant k"),
-    _P("SIM_DRAG_SCALE", 1.0, 0.0, 10.0, "", "Multiplies the plant's drag coefficients A_x, A_y, A_z"),
-    _P("SIM_YAWDRAG_SCL", 1.0, 0.1, 10.0, "", "Multiplies the plant's rotor drag constant b"),
-    _P("SIM_INERTIA_SCL", 1.0, 0.1, 10.0, "", "Multiplies the plant's body inertia Ixx, Iyy, Izz"),
-    _P("SIM_SPEEDUP", 1.0, 0.0, 1000.0, "", "Simulation speed-up over the wall clock (0 = as fast as possible)"),
-)
-"""The simulator parameters, in the order PARAM_REQUEST_LIST reports them."""
-del _P
-
-SIM_PARAM_BY_NAME: dict[str, SimParamDef] = {d.name: d for d in SIM_PARAMS}
 
 _PLANT_PARAMS = frozenset(
     {"SIM_PAYLOAD_KG", "SIM_THRUST_SCALE", "SIM_DRAG_SCALE", "SIM_YAWDRAG_SCL", "SIM_INERTIA_SCL"}
@@ -133,28 +72,6 @@ H_MIN = 10.0 * FT
 V_MIN = 1.0
 """Lowest airspeed used for the turbulence time scales, m/s (Dryden's frozen-field model needs V > 0;
 below it the turbulence is a field drifting past a hovering vehicle at 1 m/s)."""
-
-
-def validate_sim_param(name: str, value: float) -> float:
-    """The value as a float if ``name`` is a SIM_* parameter and ``value`` is acceptable, else ValueError."""
-    d = SIM_PARAM_BY_NAME.get(name)
-    if d is None:
-        close = difflib.get_close_matches(str(name), SIM_PARAM_BY_NAME, n=1)
-        hint = f"did you mean {close[0]}?" if close else f"known: {', '.join(SIM_PARAM_BY_NAME)}"
-        raise ValueError(f"unknown simulator parameter {name!r} ({hint})")
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v!r}")
-    if not d.min <= v <= d.max:
-        unit = f" {d.unit}" if d.unit else ""
-        raise ValueError(f"{name} = {v:g} is out of range [{d.min:g}, {d.max:g}]{unit}")
-    if d.integer and v != math.floor(v):
-        raise ValueError(f"{name} must be a whole number, got {v:g}")
-    if name == "SIM_GUST_START" and -1.0 < v < 0.0:
-        raise ValueError(f"SIM_GUST_START = {v:g}: use -1 (now), 0 (none) or a sim time in seconds")
-    return v
 
 
 def wind_from_direction(speed: float, from_deg: float, vertical_deg: float = 0.0) -> np.ndarray:

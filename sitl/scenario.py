@@ -106,7 +106,7 @@ class RotorFailEvent:
     t: float
     """Sim time, s."""
     rotors: tuple[int, ...]
-    """Rotor numbers 1..4 (CONVENTIONS numbering)."""
+    """Rotor numbers 1..4 (docs/conventions.md numbering)."""
     multiplier: float
     """Thrust multiplier, shared by every failed rotor (0 = dead)."""
     line: int = 0

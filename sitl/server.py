@@ -25,11 +25,11 @@ from typing import TextIO
 import numpy as np
 from numba import njit
 
-from sitl import dynamics as dyn
+from quadcore.model import dynamics as dyn
 from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
-from sitl.equations import euler_from_rotation, rotation_matrix, w_eta
-from sitl.frames import DEFAULT_HOME, GeoOrigin
-from sitl.link import (
+from quadcore.model.equations import euler_from_rotation, rotation_matrix, w_eta
+from quadcore.frames import DEFAULT_HOME, GeoOrigin
+from quadcore.wire.simlink import (
     SITL_BASE_PORT,
     SITL_COMPONENT_ID,
     ActuatorControls,
@@ -39,8 +39,8 @@ from sitl.link import (
     ParamRequestRead,
     ParamSet,
 )
-from sitl.model import NonFiniteStateError, QuadModel, SingularAttitudeError
-from sitl.params import Formulation, ModelOptions, VehicleParams
+from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
@@ -64,7 +64,7 @@ OBS_SIZE = 18
 
 @njit(cache=True, error_model="numpy")
 def _wrap_pi(a):
-    """Angle wrapped to (-pi, pi] (as sitl.frames.wrap_pi)."""
+    """Angle wrapped to (-pi, pi] (as quadcore.frames.wrap_pi)."""
     a = np.fmod(a + math.pi, 2.0 * math.pi)  # numba has no math.fmod; np.fmod is the same C fmod
     if a <= 0.0:
         a += 2.0 * math.pi
@@ -75,7 +75,7 @@ def _wrap_pi(a):
 def _observe(x, xdot, form, g, out, R):
     """What the link reports about state x (derivative xdot): fills out (OBS_* layout) and R.
 
-    Frames per CONVENTIONS.md: NED = (x, -y, -z) of the model frame, FRD = (x, -y, -z) of the
+    Frames per docs/conventions.md: NED = (x, -y, -z) of the model frame, FRD = (x, -y, -z) of the
     body axes, (roll, pitch, yaw) = (phi, -theta, -psi). The accelerometer reads the specific
     force R^T (xi_ddot + g e_z), body axes: (0, 0, g) at rest, (0, 0, -g) in FRD.
     """
@@ -258,7 +258,7 @@ class SimServer:
         # Compile the stepping kernels now, not on the autopilot's first answer (seconds on a busy machine).
         QuadModel(self.environment.plant_params(), options, dt).step(np.zeros(4), 1)
         self.model = QuadModel(self.environment.plant_params(), options, dt)
-        # At rest on the ground at home, rotors stopped (a vehicle starts disarmed); heading = -psi (CONVENTIONS.md).
+        # At rest on the ground at home, rotors stopped (a vehicle starts disarmed); heading = -psi (docs/conventions.md).
         self.model.reset(eta=(0.0, 0.0, -math.radians(config.heading_deg)), w=np.zeros(4))
         self._plant_version = self.environment.plant_params_version
         self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.flight import Estimate, FlightController, FlightMode, FlightSettings
-from sitl.frames import DEFAULT_HOME
-from sitl.model import QuadModel
-from sitl.params import ModelOptions, VehicleParams
+from quadcore.frames import DEFAULT_HOME
+from quadcore.model.quadmodel import QuadModel
+from quadcore.model.params import ModelOptions, VehicleParams
 
 
 @dataclass

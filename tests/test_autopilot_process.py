@@ -1,7 +1,7 @@
 """The autopilot process (``python -m autopilot``): its links, the simulator link, telemetry and main loop.
 
 Unit tests drive the pieces on real loopback sockets with the real flight controller (no mocks):
-the simulator-link decoder against ``sitl.frames`` and ``sitl.link``'s encoder, the geodetic fast
+the simulator-link decoder against ``quadcore.frames`` and ``quadcore.wire.simlink``'s encoder, the geodetic fast
 path against pymap3d, the link layer's framing, and the telemetry schedule on simulated time.
 
 Process tests start the real SITL (``python -m sitl --instance K --speedup 0``) and the autopilot
@@ -51,9 +51,9 @@ from autopilot.mavlink.telemetry import (
     ProtocolVersionMessage,
     Telemetry,
 )
-from sitl.equations import rotation_matrix
-from sitl.frames import DEFAULT_HOME, GeoOrigin, body_from_frd, model_from_euler_ned, model_from_ned
-from sitl.link import LinkDecoder, LinkEncoder
+from quadcore.model.equations import rotation_matrix
+from quadcore.frames import DEFAULT_HOME, GeoOrigin, body_from_frd, model_from_euler_ned, model_from_ned
+from quadcore.wire.simlink import LinkDecoder, LinkEncoder
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402 - the dialect the vehicle speaks
 
@@ -74,7 +74,7 @@ pytestmark = pytest.mark.timeout(600)
 
 
 def test_model_state_matches_sitl_frames():
-    """The compiled decoder applies exactly the frames of CONVENTIONS.md (sitl.frames) and Eq. 3."""
+    """The compiled decoder applies exactly the frames of docs/conventions.md (quadcore.frames) and Eq. 3."""
     rng = np.random.default_rng(7)
     g = 9.81
     for _ in range(200):
@@ -92,7 +92,7 @@ def test_model_state_matches_sitl_frames():
         np.testing.assert_allclose(v[12:15], body_from_frd(gyro), atol=1e-12)
     # At rest and level the accelerometer reads (0, 0, -g) in FRD: zero acceleration.
     np.testing.assert_allclose(_model_state(0, 0, -g, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, g)[6:9], 0.0, atol=1e-12)
-    # yaw = -pi is psi = +pi (wrapped to (-pi, pi]), as sitl.frames does it.
+    # yaw = -pi is psi = +pi (wrapped to (-pi, pi]), as quadcore.frames does it.
     assert _model_state(0, 0, -g, 0, 0, 0, 0, 0, -math.pi, 0, 0, 0, 0, 0, 0, g)[11] == pytest.approx(math.pi)
 
 
@@ -109,7 +109,7 @@ def test_local_geodetic_matches_pymap3d():
 
 
 class FakeSitl:
-    """The SITL's end of the simulator link, framed by the SITL's own encoder (sitl.link)."""
+    """The SITL's end of the simulator link, framed by the SITL's own encoder (quadcore.wire.simlink)."""
 
     def __init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -947,7 +947,7 @@ def _same_state(a: tuple, b: tuple) -> None:
 
 import autopilot.mavlink.simlink as simlink_module  # noqa: E402 - the module whose switch the reference flips
 from autopilot.mavlink.simlink import _decode_state  # noqa: E402
-from sitl.fastmav import Framer  # noqa: E402
+from quadcore.wire.fastmav import Framer  # noqa: E402
 
 
 def test_state_fast_path_is_the_frame_by_frame_decode_bit_for_bit(monkeypatch):

@@ -35,7 +35,7 @@ from pymavlink import mavutil, mavwp
 
 from autopilot.parameters import PARAMS
 from quadsim.launcher import VehicleProcesses, VehicleStartError
-from sitl.frames import DEFAULT_HOME
+from quadcore.frames import DEFAULT_HOME
 
 mavlink = mavutil.mavlink
 

@@ -20,7 +20,7 @@ from autopilot.mavlink.modes import (
     px4_custom_mode,
 )
 from autopilot.parameters import ParamStore
-from sitl.frames import DEFAULT_HOME, ned_from_model
+from quadcore.frames import DEFAULT_HOME, ned_from_model
 
 NAN = math.nan
 GCS = (255, 190)

@@ -1,6 +1,6 @@
 """Tests of the control mathematics: allocation (Eq. 24), the PD stabiliser (Eq. 23), the integrated PD (Eq. 29-30).
 
-The closed-loop tests fly the paper's plant (sitl.model.QuadModel) with these controllers; their
+The closed-loop tests fly the paper's plant (quadcore.model.quadmodel.QuadModel) with these controllers; their
 numbers were measured with this code and are quoted in the assertions' comments.
 """
 
@@ -15,10 +15,10 @@ from autopilot.control.allocation import allocate, allocate_batch, rotor_speeds_
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
 from autopilot.control.pd import StabilizationGains, stabilization_pd
 from autopilot.trajectory.jounce import JounceProfile
-from sitl.dynamics import E_FORCE
-from sitl.equations import thrust_torques
-from sitl.model import QuadModel
-from sitl.params import ModelOptions, VehicleParams
+from quadcore.model.dynamics import E_FORCE
+from quadcore.model.equations import thrust_torques
+from quadcore.model.quadmodel import QuadModel
+from quadcore.model.params import ModelOptions, VehicleParams
 
 P = VehicleParams()
 U = P.w_max**2

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND
+from quadcore.model.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND
 from sitl.environment import (
     DRAWS_PER_STEP,
     FT,
@@ -18,7 +18,7 @@ from sitl.environment import (
     one_minus_cosine,
     wind_from_direction,
 )
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 BASE = VehicleParams()
 R0 = np.eye(3)

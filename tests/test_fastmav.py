@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sitl.fastmav import CRC_EXTRA, Framer, crc16, frame_ok, mavlink, resequence, unpack_payload
+from quadcore.wire.fastmav import CRC_EXTRA, Framer, crc16, frame_ok, mavlink, resequence, unpack_payload
 
 
 def _samples(tx):

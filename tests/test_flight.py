@@ -11,7 +11,7 @@ import pytest
 
 from autopilot.flight import MISSION_GAINS, FlightMode, FlightSettings, LandedState, MissionState
 from autopilot.mission import load_wpl
-from sitl import dynamics as dyn
+from quadcore.model import dynamics as dyn
 from tests.inprocess import make_flight
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"

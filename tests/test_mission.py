@@ -31,7 +31,7 @@ from autopilot.mission import (
     validate_item,
     validate_mission,
 )
-from sitl.frames import DEFAULT_HOME, GeoOrigin
+from quadcore.frames import DEFAULT_HOME, GeoOrigin
 
 HOME = DEFAULT_HOME
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"

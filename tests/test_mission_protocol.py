@@ -23,7 +23,7 @@ from autopilot.mavlink.mission_protocol import (
 )
 from autopilot.mission import INT32_MAX, Mission, MissionItem, item_position_ned, to_float_message, to_int_message
 from autopilot.storage import StateDir
-from sitl.frames import DEFAULT_HOME
+from quadcore.frames import DEFAULT_HOME
 
 M = mavlink
 HOME = DEFAULT_HOME

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl import dynamics as dyn
-from sitl.equations import (
+from quadcore.model import dynamics as dyn
+from quadcore.model.equations import (
     body_torque_for,
     coriolis_C,
     euler_from_rotation,
@@ -20,8 +20,8 @@ from sitl.equations import (
     w_eta_inv,
     w_eta_inv_dot,
 )
-from sitl.model import NonFiniteStateError, QuadModel, SingularAttitudeError
-from sitl.params import Formulation, ModelOptions, VehicleParams
+from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 
 P = VehicleParams()
 ALL = list(Formulation)

@@ -15,7 +15,7 @@ from autopilot.mavlink.params_protocol import ParamProtocol, decode_value, encod
 from autopilot.parameters import INT32, PARAMS, PARAMS_FILE, REAL32, ParamDef, ParamError, ParamStore
 from autopilot.storage import StateDir
 from sitl.environment import SIM_PARAMS
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 GCS = (255, 190)
 

@@ -54,7 +54,7 @@ from quadsim.launcher import (
     free_instance,
     stop_process,
 )
-from sitl.frames import DEFAULT_HOME
+from quadcore.frames import DEFAULT_HOME
 
 REPO = Path(__file__).resolve().parents[1]
 SQUARE = REPO / "missions" / "square.txt"

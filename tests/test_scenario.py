@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl.dynamics import E_FORCE, E_MUL, E_WIND
+from quadcore.model.dynamics import E_FORCE, E_MUL, E_WIND
 from sitl.environment import Environment
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 from sitl.scenario import (
     GustEvent,
     PushEvent,

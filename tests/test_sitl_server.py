@@ -21,10 +21,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.environment import SIM_PARAMS
-from sitl.frames import GeoOrigin, euler_ned_from_model
-from sitl.link import ActuatorControls, LinkDecoder, LinkEncoder, ParamRequestList, ParamRequestRead, ParamSet
-from sitl.model import QuadModel
-from sitl.params import Formulation, ModelOptions, VehicleParams
+from quadcore.frames import GeoOrigin, euler_ned_from_model
+from quadcore.wire.simlink import ActuatorControls, LinkDecoder, LinkEncoder, ParamRequestList, ParamRequestRead, ParamSet
+from quadcore.model.quadmodel import QuadModel
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.server import OBS_ETA, OBS_SIZE, _observe
 
 pytestmark = pytest.mark.timeout(180)

@@ -1,5 +1,5 @@
 """Tests of the trajectory mathematics: the jounce profile (Eq. 28, ERRATA E9), legs, and the inverse
-dynamics of Eq. 25-27 flown open loop through the paper's plant (sitl.model.QuadModel)."""
+dynamics of Eq. 25-27 flown open loop through the paper's plant (quadcore.model.quadmodel.QuadModel)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from scipy.integrate import cumulative_simpson
 
 from autopilot.trajectory.inverse import angles_and_thrust, drag_compensated, feedforward_rotor_speeds
 from autopilot.trajectory.jounce import JounceProfile, Leg
-from sitl.equations import rotation_matrix
-from sitl.model import QuadModel
-from sitl.params import Formulation, ModelOptions, VehicleParams
+from quadcore.model.equations import rotation_matrix
+from quadcore.model.quadmodel import QuadModel
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 
 P = VehicleParams()
 PAPER = JounceProfile(a=1.0, b=0.5, c=2.0)  # Fig. 10

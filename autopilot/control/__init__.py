@@ -1,7 +1,6 @@
 """Flight control mathematics: allocation (Eq. 24), the PD stabiliser (Eq. 23) and the integrated PD (Eq. 29-30).
 
-Names are re-exported lazily (PEP 562) so that ``autopilot.trajectory`` and this package can import
-each other's modules without an import cycle.
+Names are re-exported lazily (PEP 562), so importing one name does not compile every kernel.
 """
 
 from __future__ import annotations
@@ -19,6 +18,8 @@ _EXPORTS = {
     "ControlOutput": "integrated_pd",
     "IntegratedPD": "integrated_pd",
     "IntegratedPDGains": "integrated_pd",
+    "eq26": "thrust_vector",
+    "thrust_along": "thrust_vector",
 }
 __all__ = list(_EXPORTS)
 

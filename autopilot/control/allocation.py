@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 # Per-rotor coefficients of Eq. 24: w_i^2 = T/(4k) + ROLL_i tau_phi/(2kl) + PITCH_i tau_theta/(2kl) + YAW_i tau_psi/(4b)
 _ROLL = np.array([0.0, -1.0, 0.0, 1.0])

@@ -14,7 +14,7 @@ Choices the paper leaves open (documented here, tested in tests/test_control.py)
 ERRATA Q2: Eq. 29's K_DD term needs the current acceleration, but a sampled loop only knows the
 acceleration produced by the previous command. Then d_k ~ u_k - K_DD d_(k-1) (exactly so in z,
 where the thrust acts at once): with K_DD = 1 (Table 3) this step-to-step mode has its pole at
-z = -1. Measured with sitl.model.QuadModel: at the paper's dt = 1e-4 s it does not decay and grows slowly
+z = -1. Measured with quadcore.model.quadmodel.QuadModel: at the paper's dt = 1e-4 s it does not decay and grows slowly
 (2 % in 0.2 s; the paper example still stays within 8 cm and ends 1.3 cm off after 10 s); at a
 250 Hz control rate it grows about 1.7x every 5 s and, with a steady push, runs away until the vehicle falls.
 K_DD = 0.9 already damps it (> 1000x in 100 steps). Use K_DD < 1 for flight.
@@ -36,9 +36,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from autopilot.trajectory.inverse import eq26, thrust_along
-from sitl.frames import wrap_pi
-from sitl.params import VehicleParams
+from autopilot.control.thrust_vector import eq26, thrust_along
+from quadcore.frames import wrap_pi
+from quadcore.model.params import VehicleParams
 
 
 @dataclass(frozen=True)

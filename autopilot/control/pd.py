@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 
 @dataclass(frozen=True)

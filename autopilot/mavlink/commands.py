@@ -43,7 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.flight import CommandResult, FlightMode
 from autopilot.mavlink.modes import Profile, decode_do_set_mode, decode_set_mode, describe
 from autopilot.parameters import ParamStore
-from sitl.frames import ned_from_model
+from quadcore.frames import ned_from_model
 
 log = logging.getLogger(__name__)
 
@@ -439,7 +439,7 @@ class CommandProtocol:
         if body:
             # Body frames (MAVSDK's set_velocity_body): forward/right/down about the current heading,
             # as PX4 reads them (rotated by yaw only). BODY_NED positions are plain local NED.
-            heading = -float(est.eta[2])  # NED yaw from the model's psi (CONVENTIONS.md)
+            heading = -float(est.eta[2])  # NED yaw from the model's psi (docs/conventions.md)
             c, s_ = math.cos(heading), math.sin(heading)
             rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
             if vel is not None:

@@ -33,14 +33,11 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.fastmav import IFLAG_SIGNED, MAGIC_V2, resequence
+from quadcore.wire.ports import API_BASE_PORT, GCS_PORT
+from quadcore.wire.fastmav import IFLAG_SIGNED, MAGIC_V2, resequence
 
 log = logging.getLogger(__name__)
 
-GCS_PORT = 14550
-"""The ground-station port every instance sends to (CONVENTIONS.md)."""
-API_BASE_PORT = 14540
-"""The API (MAVSDK) port of instance N is API_BASE_PORT + N."""
 MAX_UDP_PEERS = 16
 """A udpin link keeps sending to the most recent peers it heard from, at most this many."""
 TCP_OUTBUF_LIMIT = 1 << 20

@@ -18,7 +18,7 @@ The rules ground stations depend on (research/ground-station-interop.md 1.3, 2.6
   MISSION_CLEAR_ALL) during an upload gets MISSION_ACK(MAV_MISSION_DENIED). Downloads only read,
   so several partners may download at once (QGC downloads on connect, MAVProxy too), each from
   the mission its MISSION_COUNT announced.
-- Time-outs run on the wall clock (CONVENTIONS.md, Time): a waited-for item is re-requested after
+- Time-outs run on the wall clock (docs/conventions.md, Time): a waited-for item is re-requested after
   250 ms up to 5 times, then the upload is cancelled. A download has no final-ACK requirement
   (MAVProxy never sends one): it returns to idle after 1.5 s without a request.
 - Geofence and rally points are not supported: their download is empty, their upload of

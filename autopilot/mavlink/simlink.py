@@ -38,10 +38,10 @@ from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight import Estimate
-from sitl.equations import rotation_matrix
-from sitl.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload, x25_accumulate
-from sitl.frames import GeoOrigin, wrap_pi
-from sitl.link import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - SITL_BASE_PORT re-exported for app/cli
+from quadcore.model.equations import rotation_matrix
+from quadcore.wire.fastmav import CRC_EXTRA, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, Framer, frame_ok, unpack_payload, x25_accumulate
+from quadcore.frames import GeoOrigin, wrap_pi
+from quadcore.wire.ports import SITL_COMPONENT_ID
 
 log = logging.getLogger(__name__)
 
@@ -367,12 +367,12 @@ class SimLink:
 def _model_state(ax, ay, az, gx, gy, gz, roll, pitch, yaw, x, y, z, vx, vy, vz, g):  # noqa: PLR0913
     """The estimate's vectors from the link's NED/FRD fields, as one array (15 floats).
 
-    [xi, xi_dot, xi_ddot, eta, nu]: position and velocity (NED -> model, sitl.frames.model_from_ned),
+    [xi, xi_dot, xi_ddot, eta, nu]: position and velocity (NED -> model, quadcore.frames.model_from_ned),
     acceleration from the specific force f (FRD -> body, body_from_frd): xi_ddot = R f + (0, 0, -g),
     R = Rz(psi) Ry(theta) Rx(phi) (Eq. 3), Euler angles (model_from_euler_ned: phi = roll,
     theta = -pitch, psi = -yaw wrapped to (-pi, pi]) and body rates (body_from_frd).
     One compiled call instead of five numpy ones: ~1 us against ~9 us (the per-period budget is
-    ~100 us for both processes). tests/test_autopilot_process.py checks it against sitl.frames.
+    ~100 us for both processes). tests/test_autopilot_process.py checks it against quadcore.frames.
     """
     out = np.empty(15)
     phi = roll

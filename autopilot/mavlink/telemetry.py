@@ -47,7 +47,7 @@ from autopilot.flight import FlightMode
 from autopilot.mavlink.commands import statustext
 from autopilot.mavlink.mission_protocol import MissionCurrentMessage
 from autopilot.mavlink.modes import Profile, encode
-from sitl.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
+from quadcore.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
 
 M = mavlink
 UINT16_MAX = 0xFFFF

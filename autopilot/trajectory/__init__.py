@@ -15,8 +15,6 @@ _EXPORTS = {
     "angles_and_thrust": "inverse",
     "drag_compensated": "inverse",
     "feedforward_rotor_speeds": "inverse",
-    "eq26": "inverse",
-    "thrust_along": "inverse",
 }
 __all__ = list(_EXPORTS)
 

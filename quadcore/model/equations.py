@@ -1,7 +1,7 @@
 """The paper's matrices and algebraic relations, written as the paper writes them.
 
 These are readable functions of (angles, rates, inertia): compiled with Numba
-so that the Euler-angle kernels in ``sitl.dynamics`` call them, and callable
+so that the Euler-angle kernels in ``quadcore.model.dynamics`` call them, and callable
 from Python, so that the autopilot imports the model's equations from this one
 place (its inverse dynamics invert exactly these). No state, no I/O.
 """
@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from sitl.params import VehicleParams
+from quadcore.model.params import VehicleParams
 
 
 @njit(cache=True, error_model="numpy")

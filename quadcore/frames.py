@@ -1,6 +1,6 @@
 """Frames: the paper's model frame (z up) and MAVLink's NED / FRD, and geodetic positions.
 
-Per CONVENTIONS.md the model's x axis points North and z up, so its y axis
+Per docs/conventions.md the model's x axis points North and z up, so its y axis
 points West. Both changes of frame are a rotation of pi about x,
 C = diag(1, -1, -1): NED = C model, FRD = C body, R_NED = C R C.
 Geodetic conversion (WGS-84) is pymap3d's, around the home position, which
@@ -97,7 +97,7 @@ class GeoOrigin:
 
 
 DEFAULT_HOME = GeoOrigin(-35.363261, 149.165230, 584.0)
-"""ArduPilot SITL's CMAC location, the default home (CONVENTIONS.md)."""
+"""ArduPilot SITL's CMAC location, the default home (docs/conventions.md)."""
 
 
 def parse_home(text: str) -> tuple[GeoOrigin, float]:

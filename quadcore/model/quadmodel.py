@@ -1,8 +1,8 @@
 """The simulated vehicle: state, rotor speeds and the compiled stepping loop.
 
 ``QuadModel`` is the one stateful object of the plant. It owns the state
-vector of the chosen formulation, advances it with RK4 (``sitl.integrate``)
-through the pure equations of ``sitl.dynamics``, and reports the paper's
+vector of the chosen formulation, advances it with RK4 (``quadcore.model.integrate``)
+through the pure equations of ``quadcore.model.dynamics``, and reports the paper's
 quantities (xi, eta, nu, ...) whatever the internal representation.
 """
 
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from sitl import dynamics as dyn
-from sitl.equations import euler_from_rotation, rotation_matrix, w_eta, w_eta_inv
-from sitl.integrate import make_rk4, make_stages
-from sitl.params import P_MOTOR_TAU, P_WMAX, Formulation, ModelOptions, VehicleParams
+from quadcore.model import dynamics as dyn
+from quadcore.model.equations import euler_from_rotation, rotation_matrix, w_eta, w_eta_inv
+from quadcore.model.integrate import make_rk4, make_stages
+from quadcore.model.params import P_MOTOR_TAU, P_WMAX, Formulation, ModelOptions, VehicleParams
 
 
 class NonFiniteStateError(RuntimeError):
@@ -142,7 +142,7 @@ class QuadModel:
     """The plant: one vehicle's state advanced by fixed-step RK4.
 
     ``params`` may be replaced at any time (payload change, coefficient
-    errors); ``env`` (``sitl.dynamics.E_*`` layout) is the environment for the
+    errors); ``env`` (``quadcore.model.dynamics.E_*`` layout) is the environment for the
     next call of ``step``.
     """
 

@@ -6,7 +6,7 @@ The per-period datagram is framed here directly from those definitions rather
 than through ``MAVLink_message.pack``: the hot loop runs at 250 Hz and
 pymavlink's generic path costs ~13 us for the three state messages (a new
 header object, a Python zero-stripping loop and a CRC object per message),
-``sitl.fastmav.Framer`` ~2 us, and the compiled ``_frame_state`` below (the
+``quadcore.wire.fastmav.Framer`` ~2 us, and the compiled ``_frame_state`` below (the
 same bytes: payload, MAVLink 2 truncation, X.25 CRC) well under 1 us.
 ``tests/test_sitl_server.py`` checks that the bytes are identical to
 pymavlink's. Likewise a datagram that is exactly one unsigned
@@ -14,7 +14,7 @@ HIL_ACTUATOR_CONTROLS frame is decoded on a fast path; anything else goes
 through pymavlink's parser.
 
 Field frames and units are MAVLink's (NED, FRD, SI); converting from the
-model frame is the caller's job (``sitl.frames``).
+model frame is the caller's job (``quadcore.frames``).
 """
 
 from __future__ import annotations
@@ -27,13 +27,10 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl.fastmav import Framer, crc16, x25_accumulate
-from sitl.frames import GeoOrigin
+from quadcore.wire.fastmav import Framer, crc16, x25_accumulate
+from quadcore.frames import GeoOrigin
+from quadcore.wire.ports import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - re-exported for the two ends
 
-SITL_BASE_PORT = 4560
-"""The SITL of instance N listens on 127.0.0.1:(SITL_BASE_PORT + N) (CONVENTIONS.md)."""
-SITL_COMPONENT_ID = mavlink.MAV_COMP_ID_USER1
-"""The SITL's component id on the simulator link (25)."""
 IMU_FIELDS_UPDATED = 0x3F
 """HIGHRES_IMU.fields_updated: accelerometer and gyroscope x, y, z."""
 PARAM_ID_LEN = 16
@@ -63,7 +60,7 @@ _WIRE = {
 }  # fmt: skip
 for _cls, (_fmt, _names) in _WIRE.items():
     if (_cls.unpacker.format, list(_cls.ordered_fieldnames)) != (_fmt, _names):
-        raise ImportError(f"sitl.link frames {_cls.msgname} as {_fmt} {_names}; pymavlink now says "
+        raise ImportError(f"quadcore.wire.simlink frames {_cls.msgname} as {_fmt} {_names}; pymavlink now says "
                           f"{_cls.unpacker.format} {_cls.ordered_fieldnames}")  # fmt: skip
 del _cls, _fmt, _names
 _IMU_ID, _IMU_CRC_EXTRA, _IMU_SIZE = _IMU_CLS.id, _IMU_CLS.crc_extra, _IMU_CLS.unpacker.size

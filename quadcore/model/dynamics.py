@@ -8,7 +8,7 @@ speeds (Eq. 6-8), ``p`` the packed ``VehicleParams`` (``P_*`` indices),
 lag) have an exact solution, ``motor_response``, so rotor speeds are not
 integrated. Nothing allocates in the quaternion kernel, the one the simulator
 runs at 1 kHz; the Euler-angle kernels call the readable matrices of
-``sitl.equations`` and exist to reproduce and cross-check the paper.
+``quadcore.model.equations`` and exist to reproduce and cross-check the paper.
 
 Frames: the paper's inertial frame, z up; body z is the thrust axis.
 """
@@ -20,8 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
-from sitl.equations import coriolis_C, jacobian_J, rotation_matrix, w_eta, w_eta_inv
-from sitl.params import P_AX, P_AY, P_AZ, P_B, P_G, P_IM, P_IXX, P_IYY, P_IZZ, P_K, P_L, P_M
+from quadcore.model.equations import coriolis_C, jacobian_J, rotation_matrix, w_eta, w_eta_inv
+from quadcore.model.params import P_AX, P_AY, P_AZ, P_B, P_G, P_IM, P_IXX, P_IYY, P_IZZ, P_K, P_L, P_M
 
 # Quaternion state: position, velocity (inertial), attitude quaternion (w, x, y, z; body to
 # inertial), body rates nu = (p, q, r).

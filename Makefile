@@ -1,26 +1,44 @@
 # Every target sets itself up: a fresh clone needs nothing but Python 3.10+.
+# Two environments in one venv: `demo` and `reproduce` need only the runtime dependencies
+# (`pip install -e .`, about 400 MB); `test` and `bench` add the test extras (`.[test]`:
+# pytest, MAVProxy, MAVSDK and Dask, about 1.7 GB, most of it MAVProxy's vtk).
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed
+RUNTIME_STAMP := $(VENV)/.installed-runtime
+TEST_STAMP    := $(VENV)/.installed-test
 
-.PHONY: setup demo test bench reproduce clean
+.PHONY: setup setup-test demo warmup test bench reproduce clean
 
-$(STAMP): pyproject.toml
+$(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
 
-setup: $(STAMP)
+$(RUNTIME_STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e .
+	touch $(RUNTIME_STAMP)
+
+# The test extras include the runtime dependencies, so this stamp stands for both.
+$(TEST_STAMP): pyproject.toml | $(PY)
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(TEST_STAMP) $(RUNTIME_STAMP)
+
+setup: $(RUNTIME_STAMP)
+
+setup-test: $(TEST_STAMP)
 
 demo: setup
 	$(PY) -m quadsim fly missions/square.txt --speedup 50 --out out/demo
 
-test: setup
+# Compiles every numba kernel of the simulator and the autopilot ahead (about 45 s once after
+# install; the cache then makes every start take under a second).
+warmup: setup
+	$(PY) -m quadsim warmup
+
+test: setup-test
 	$(PY) -m pytest -q
 
-bench: setup
+bench: setup-test
 	$(PY) bench/run.py
 
 reproduce: setup

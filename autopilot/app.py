@@ -42,7 +42,7 @@ from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, 
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
-from autopilot.mavlink.simlink import SimLink
+from autopilot.mavlink.simlink import SimLink, truth_estimate
 from autopilot.mavlink.telemetry import Telemetry
 from autopilot.parameters import ParamError, ParamStore, f32
 from autopilot.storage import StateDir
@@ -203,7 +203,8 @@ class AutopilotApp:
         self.params = ParamProtocol(self.store, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
                                     self.profile, on_change=self._param_changed)  # fmt: skip
         self.commands = CommandProtocol(self.flight, self.store, self.telemetry, self.send, self.links.broadcast,
-                                        self.sysid, COMPONENT_ID, self.profile)  # fmt: skip
+                                        self.sysid, COMPONENT_ID, self.profile,
+                                        on_params_reset=self._params_reset)  # fmt: skip
         if len(self.missions.mission.items) > 0:
             self.flight.set_mission(self.missions.mission)
         self._dispatch: dict[str, Any] = {}
@@ -234,6 +235,12 @@ class AutopilotApp:
         vehicle = self.flight.settings.vehicle
         self.sim.w_max = vehicle.w_max
         self.sim.g = vehicle.g
+
+    def _params_reset(self, names: list[str]) -> None:
+        """PREFLIGHT_STORAGE reset: apply each changed parameter as a PARAM_SET would, and re-send it."""
+        for name in names:
+            self._param_changed(name, self.store.get(name))
+            self.params.notify(name)
 
     def _sim_param_value(self, name: str, value: float) -> None:
         """The SITL's applied value of a SIM_* parameter: keep the vehicle's copy in step."""
@@ -317,12 +324,12 @@ class AutopilotApp:
         perf = time.perf_counter_ns
         stats = self.stats
         t0 = perf()
-        state = self.sim.read()
+        frame = self.sim.read()
         t1 = perf()
         stats.decode_ns += t1 - t0
-        if state is None:
+        if frame is None:
             return
-        t_usec, est = state
+        t_usec, est = frame.t_us, truth_estimate(frame, self.sim.g)  # flies on the simulator's truth
         flight = self.flight
         if t_usec < self._last_t_usec:
             self._sim_restarted()

@@ -1,7 +1,7 @@
 """``quad-autopilot``: the autopilot process of one simulated vehicle.
 
     quad-autopilot --instance N [--out CONN ...] [--no-default-links] [--autopilot px4|generic]
-                   [--state-dir DIR] [--sim-port P]
+                   [--state-dir DIR] [--wipe] [--sim-port P]
 
 Exit status: 0 after SIGINT/SIGTERM, 2 for bad arguments, 1 if a link or the state folder
 cannot be opened.
@@ -72,9 +72,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
                    help="where parameters and the mission persist "
                    "(default $XDG_STATE_HOME or ~/.local/state, then quadsim/vehicle-{N+1})")
+    p.add_argument("--wipe", "-w", action="store_true",
+                   help="start from default parameters and no mission: delete the stored ones first "
+                   "(like sim_vehicle.py -w)")
     p.add_argument("--sim-port", type=_port, default=None, metavar="P", help="the SITL's UDP port (default 4560+N)")
     p.add_argument("--verbose", "-v", action="store_true", help="log more (link events, parameter relays)")
     return p  # fmt: skip
+
+
+def link_endpoints(instance: int, default_links: bool, extra: list[Endpoint]) -> list[Endpoint]:
+    """The links to open: the default ones (unless disabled), then ``extra``, each endpoint once.
+
+    Instance 10's API port 14540 + 10 is the ground-station port 14550, and a user may also name
+    a default link with --out: opening one endpoint twice would send every message twice to it
+    (and a second udpin/tcpin on one port cannot even bind), so duplicates are dropped.
+    """
+    wanted = (default_endpoints(instance) if default_links else []) + list(extra)
+    return list(dict.fromkeys(wanted))
+
+
+def wipe_state(state_dir: Path) -> list[str]:
+    """Delete the stored parameters and mission of ``state_dir`` (sim_vehicle.py -w); the names deleted."""
+    from autopilot.mavlink.mission_protocol import MISSION_FILE
+    from autopilot.parameters import PARAMS_FILE
+    from autopilot.storage import StateDir
+
+    return StateDir(state_dir).wipe((PARAMS_FILE, MISSION_FILE))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on bad arguments, 0 on --help
         return int(exc.code or 0)
-    endpoints = ([] if args.no_default_links else default_endpoints(args.instance)) + list(args.out)
+    endpoints = link_endpoints(args.instance, not args.no_default_links, args.out)
     if not endpoints:
         parser.print_usage(sys.stderr)
         print("quad-autopilot: error: --no-default-links without --out leaves no ground-station link", file=sys.stderr)
@@ -95,6 +118,16 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here: the flight code (numba kernels) loads only when there is something to run.
     from autopilot.app import AppConfig, AutopilotApp
 
+    if args.wipe:
+        from autopilot.app import default_state_dir
+
+        try:
+            wiped = wipe_state(args.state_dir if args.state_dir is not None else default_state_dir(args.instance))
+        except OSError as exc:
+            print(f"quad-autopilot: error: --wipe: {exc}", file=sys.stderr)
+            return 1
+        print(f"quad-autopilot: wiped: {', '.join(wiped) or 'nothing stored'}; starting from defaults",
+              file=sys.stderr, flush=True)  # fmt: skip
     config = AppConfig(
         instance=args.instance, endpoints=tuple(endpoints), profile=args.autopilot, state_dir=args.state_dir,
         sim_port=args.sim_port if args.sim_port is not None else SITL_BASE_PORT + args.instance,

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from autopilot.control.allocation import allocate
+from autopilot.estimation.estimate import Estimate
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
 from autopilot.mission import Mission, MissionItem, item_position_ned
 from autopilot.trajectory.jounce import Leg
@@ -46,6 +47,11 @@ CMD_NAV_LAND = 21
 CMD_NAV_TAKEOFF = 22
 CMD_DO_JUMP = 177
 CMD_DO_CHANGE_SPEED = 178
+
+SATURATION_TAU_S = 0.5
+"""Time constant, s, of the low-passed share of saturated control steps behind "Rotors saturated"."""
+SATURATION_SHARE = 0.5
+"""Share (0..1) of saturated steps, low-passed, at which the warning is given: ~0.35 s of continuous saturation."""
 
 
 class FlightMode(enum.Enum):
@@ -78,29 +84,6 @@ class MissionState(enum.IntEnum):
     ACTIVE = 3
     PAUSED = 4
     COMPLETE = 5
-
-
-class Estimate(NamedTuple):
-    """What the autopilot knows of the vehicle, in the model frame (z up), at simulated time t.
-
-    Immutable and typed like the frozen dataclasses elsewhere, but a NamedTuple: one is built every
-    control step, and a tuple is built in a fraction of a frozen dataclass's time.
-    """
-
-    t: float
-    """Simulated time, s."""
-    xi: np.ndarray
-    """Position relative to home, m."""
-    xi_dot: np.ndarray
-    """Velocity, m/s."""
-    xi_ddot: np.ndarray
-    """Acceleration, m/s^2."""
-    eta: np.ndarray
-    """Euler angles (phi, theta, psi), rad."""
-    nu: np.ndarray
-    """Body rates (p, q, r), rad/s."""
-    t_us: int | None = None
-    """The same simulated time in whole microseconds, when the source has it (the simulator link)."""
 
 
 @dataclass(frozen=True)
@@ -346,6 +329,8 @@ class FlightController:
         self.saturations = 0
         """Control steps whose thrust and torques the rotors could not all deliver (Eq. 24 infeasible)."""
         self._saturation_told = -math.inf
+        self._saturation_level = 0.0  # low-passed share of saturated steps, 0..1 (see _track_saturation)
+        self._saturation_t: float | None = None
 
     # ----------------------------------------------------------------- configuration
 
@@ -595,13 +580,36 @@ class FlightController:
         )  # fmt: skip
         self._ref_pos = ref.pos
         alloc = allocate(out.T, out.tau, self.settings.vehicle)
-        if alloc.saturated:
-            self._saturated(est.t, alloc)
+        self._track_saturation(est.t, alloc)
         return alloc.w
 
+    def _track_saturation(self, t: float, alloc) -> None:
+        """Count saturated steps; warn only when saturation is sustained while the vehicle must fly.
+
+        A healthy flight saturates for single control steps: the reference's corner at each
+        waypoint asks for one step of large roll/pitch torque, and at touchdown the ground holds the
+        vehicle while the descent demand drives the thrust to zero, where no torque is feasible.
+        Neither means the vehicle lacks authority. So the warning needs the share of saturated steps,
+        low-passed with SATURATION_TAU_S, to reach SATURATION_SHARE (about 0.35 s of continuous
+        saturation). On the ground and while landing only a thrust demand above what the rotors
+        have counts (too heavy to lift off, or to brake the descent).
+        """
+        if alloc.saturated:
+            self.saturations += 1
+        last, self._saturation_t = self._saturation_t, t
+        if last is None or not 0.0 < t - last <= 0.1:
+            self._saturation_level = 0.0  # the first step after arming, or after a gap: start afresh
+            return
+        thrust_short = alloc.thrust_clipped and alloc.T_requested > alloc.T  # more thrust asked than exists
+        flying = self.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF)
+        counts = alloc.saturated and (flying or thrust_short)
+        a = min(1.0, (t - last) / SATURATION_TAU_S)
+        self._saturation_level += a * (float(counts) - self._saturation_level)
+        if self._saturation_level >= SATURATION_SHARE:
+            self._saturated(t, alloc)
+
     def _saturated(self, t: float, alloc) -> None:
-        """Count it, and tell the operator at most every 10 s (ERRATA: the paper's missing "best feasible torques")."""
-        self.saturations += 1
+        """Tell the operator, at most every 10 s (ERRATA: the paper's missing "best feasible torques")."""
         if t - self._saturation_told >= 10.0:
             self._saturation_told = t
             given_up = "thrust" if alloc.thrust_clipped else ("roll/pitch" if alloc.roll_pitch_scale < 1.0 else "yaw")

@@ -6,7 +6,7 @@ A :class:`MissionItem` mirrors MAVLink's MISSION_ITEM_INT. For the global frames
 are latitude and longitude in degE7; for the local frames they are metres * 1e4; for
 MAV_FRAME_MISSION (2) they are raw integers. QGroundControl and MAVProxy send frames 0 and 3
 inside MISSION_ITEM_INT with scaled coordinates, so those count as scaled too
-(research/ground-station-interop.md 1.3, 3.1, 4.5). A float MISSION_ITEM is converted on
+(docs/ground-stations.md 1.3, 3.1, 4.5). A float MISSION_ITEM is converted on
 receipt. INT32_MAX in x or y stands for "not given" (NaN in a float message), as common.xml
 allows.
 

@@ -47,6 +47,10 @@ from typing import TYPE_CHECKING, Iterator
 
 from autopilot.control.integrated_pd import IntegratedPDGains
 from autopilot.control.pd import StabilizationGains
+from autopilot.estimation.params import EKF2_PARAMS
+from autopilot.estimation.source import SOURCE_PARAMS
+from autopilot.mavlink.failure_injection import FAILURE_PARAMS
+from autopilot.param_def import INT32, REAL32, ParamDef, ParamError, format_value, f32  # noqa: F401 - re-exported
 from autopilot.storage import StateDir
 from quadcore.model.params import VehicleParams
 
@@ -55,79 +59,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-INT32 = "INT32"
-REAL32 = "REAL32"
-_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 PARAMS_FILE = "params.json"
 _FILE_VERSION = 1
-
-
-class ParamError(ValueError):
-    """A parameter name or value was refused; the message says which and why."""
-
-
-@dataclass(frozen=True)
-class ParamDef:
-    """One entry of the parameter table."""
-
-    name: str
-    """MAVLink param_id: ASCII, at most 16 characters."""
-    default: float
-    """Value when nothing was set, in ``unit``."""
-    ptype: str = REAL32
-    """``"INT32"`` or ``"REAL32"`` (MAV_PARAM_TYPE 6 / 9)."""
-    min: float = -math.inf
-    """Smallest accepted value, in ``unit``."""
-    max: float = math.inf
-    """Largest accepted value, in ``unit``."""
-    unit: str = ""
-    """Unit of the value as shown to users ("m/s", "deg", ...)."""
-    description: str = ""
-    """One line for users."""
-    group: str = ""
-    """Group name (the name's prefix family), for documentation and listings."""
-    read_only: bool = False
-    """Refuse PARAM_SET (the value is fixed at start-up)."""
-    relay_to_sitl: bool = False
-    """The simulator owns the effect: the application relays changes to the SITL."""
-    trigger: bool = False
-    """Setting it starts an event (a SIM_* push, twist, gust) that the simulator ends by resetting it:
-    never persisted, never re-sent to the SITL on reconnection (that would repeat the event)."""
-
-    def __post_init__(self) -> None:
-        if not self.name or len(self.name) > 16 or not self.name.isascii() or "\0" in self.name:
-            raise ValueError(f"parameter name must be 1-16 ASCII characters, got {self.name!r}")
-        if self.ptype not in (INT32, REAL32):
-            raise ValueError(f"{self.name}: ptype must be INT32 or REAL32, got {self.ptype!r}")
-        if math.isnan(self.min) or math.isnan(self.max) or self.min > self.max:
-            raise ValueError(f"{self.name}: invalid range [{self.min}, {self.max}]")
-        if not (math.isfinite(self.default) and self.min <= self.default <= self.max):
-            raise ValueError(f"{self.name}: default {self.default!r} outside [{self.min}, {self.max}]")
-        object.__setattr__(self, "default", float(self.default))
-        if self.ptype == INT32:
-            if self.default != int(self.default):
-                raise ValueError(f"{self.name}: INT32 default must be an integer, got {self.default!r}")
-            object.__setattr__(self, "min", max(self.min, float(_INT32_MIN)))
-            object.__setattr__(self, "max", min(self.max, float(_INT32_MAX)))
-
-    @property
-    def range_text(self) -> str:
-        """The accepted range as a user reads it, e.g. ``[0, 20] m/s``."""
-        unit = f" {self.unit}" if self.unit else ""
-        return f"[{_fmt(self.min)}, {_fmt(self.max)}]{unit}"
-
-
-def _fmt(x: float) -> str:
-    return f"{x:g}"
-
-
-def f32(x: float) -> float:
-    """x rounded to float32, as a ground station sees it (inf beyond float32's range)."""
-    try:
-        return struct.unpack("<f", struct.pack("<f", x))[0]
-    except OverflowError:
-        return math.copysign(math.inf, x)
-
 
 # --- the table -----------------------------------------------------------------------------------
 
@@ -259,7 +192,9 @@ def _sim_params() -> tuple[ParamDef, ...]:
     return tuple(defs)
 
 
-PARAMS: tuple[ParamDef, ...] = _STB + _TRK + _MC + _VEH + _NAV + _PX4 + _sim_params()
+PARAMS: tuple[ParamDef, ...] = (
+    _STB + _TRK + _MC + _VEH + _NAV + _PX4 + EKF2_PARAMS + SOURCE_PARAMS + FAILURE_PARAMS + _sim_params()
+)
 """Every parameter, in index order (PARAM_VALUE.param_index)."""
 
 _BY_NAME: dict[str, int] = {d.name: i for i, d in enumerate(PARAMS)}
@@ -426,6 +361,27 @@ class ParamStore:
             offboard_loss_timeout=g("COM_OF_LOSS_T"),
         )
 
+    def reset_to_defaults(self) -> list[str]:
+        """Every parameter back to its default, and the state file emptied; the names that changed.
+
+        MAV_CMD_PREFLIGHT_STORAGE param1 = 2 (MAVLink's "reset to defaults", as PX4's
+        ``param reset``). Two keep their values: MAV_SYS_ID, which comes from the instance, not from
+        the table (changing it would lose every ground station's link), and SIM_SPEEDUP, the run
+        speed the launcher's command line chose for this session.
+        """
+        keep = {_BY_NAME["MAV_SYS_ID"], _BY_NAME["SIM_SPEEDUP"]}
+        changed = []
+        for i, d in enumerate(PARAMS):
+            if i not in keep and self._values[i] != d.default:
+                self._values[i] = d.default
+                changed.append(d.name)
+        stored = {name: v for name, v in self._stored.items() if _BY_NAME[name] in keep}
+        if stored != self._stored:
+            self._stored = stored
+            if self._dir is not None:
+                self._save()
+        return changed
+
     # persistence
 
     def _save(self) -> None:
@@ -468,11 +424,11 @@ def _coerce(d: ParamDef, value: object) -> float:
     if d.ptype == INT32:
         v = float(math.floor(v + 0.5))
         if not d.min <= v <= d.max:
-            raise ParamError(f"{d.name}: {_fmt(v)} is out of range {d.range_text}")
+            raise ParamError(f"{d.name}: {format_value(v)} is out of range {d.range_text}")
         return v
     # A ground station holds float32: the bound it read back must be accepted, so compare in float32.
     if not f32(d.min) <= f32(v) <= f32(d.max):
-        raise ParamError(f"{d.name}: {_fmt(v)} is out of range {d.range_text}")
+        raise ParamError(f"{d.name}: {format_value(v)} is out of range {d.range_text}")
     return min(max(v, d.min), d.max)
 
 

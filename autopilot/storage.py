@@ -95,6 +95,27 @@ class StateDir:
                 except OSError:
                     pass
 
+    def wipe(self, names: tuple[str, ...] | list[str]) -> list[str]:
+        """Delete the documents ``names``, their ``.corrupt`` copies and unfinished writes; the names deleted.
+
+        Only the named documents go: the folder may be one the user chose (``--state-dir .``), so
+        nothing else in it is touched. OSError if one exists but cannot be deleted: a wipe that
+        silently kept the old parameters would be worse than none.
+        """
+        gone = []
+        for name in names:
+            path = self.file(name)
+            leftovers = [path, path.with_name(name + ".corrupt"), *self.path.glob(f".{name}.*.tmp")]
+            for p in leftovers:
+                try:
+                    p.unlink()
+                except FileNotFoundError:
+                    continue
+                gone.append(p.name)
+        if gone:
+            self._fsync_dir()
+        return gone
+
     def _set_aside(self, path: Path, why: str) -> None:
         corrupt = path.with_name(path.name + ".corrupt")
         try:

@@ -26,10 +26,14 @@ Run i gets its simulator seed and its parameter draws from child i of one
 ``numpy.random.SeedSequence(seed)``, so a run's values depend only on the base seed and i (not on
 the number of runs or the order they finish in). Each run is ``quadsim.fly.fly_mission`` on its
 own vehicle pair on a free instance, in parallel local processes (``--jobs``) or on a Dask
-cluster (``--scheduler tcp://HOST:PORT``: each run starts its vehicle on the worker it lands on;
-its files stay on that machine, the report is built from the returned results). The report goes
-to ``--out`` (default out/campaign/): report.md, report.json, tracking_error.png and
-worst_run_path.png; per-run folders runs/run_NNN/ hold each flight's files.
+cluster (``--scheduler tcp://HOST:PORT``). Both go through the same code: a worker may be another
+machine, so each task carries the mission's and the scenario's text (not their paths); the worker
+writes them into a temporary folder of its own, flies there, and sends back the summary, the
+track for the plots and every file of the flight; the worker's folder is then deleted. The client
+writes everything: the per-run folders ``runs/run_NNN/`` (track.csv, path.png, summary.json,
+flight.tlog, logs/) and the report in ``--out`` (default out/campaign/): report.md, report.json,
+tracking_error.png and worst_run_path.png. The report lists the scenario's events and, for every
+run, the ``quad-sim fly`` command that flies that run again on its own.
 """
 
 from __future__ import annotations
@@ -37,9 +41,12 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import shlex
+import shutil
 import signal
 import sys
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -54,6 +61,8 @@ from quadsim.fly import FlightSummary, fly_mission, plot_path
 DEFAULT_OUT = Path("out/campaign")
 TRACK_POINTS = 2000
 """Most track points a run sends back for the report's plot."""
+_FAILED_SHOWN = 5
+"""Failed runs whose re-fly command the console shows (the report has all)."""
 
 _CAMPAIGN_KEYS = {"mission", "runs", "seed", "speedup", "timeout_s", "ranges", "criteria"}
 _NUMBER_CRITERIA = {
@@ -86,7 +95,9 @@ class CampaignSpec:
     """A validated campaign."""
 
     scenario: Path
+    """The scenario file, relative to the working folder when it is inside it (as shown in the report)."""
     mission: Path
+    """The mission file, likewise."""
     runs: int
     seed: int
     speedup: float
@@ -95,25 +106,42 @@ class CampaignSpec:
     ranges: tuple[ParamRange, ...]
     criteria: tuple[tuple[str, float | bool], ...]
     """(name, limit) in file order; booleans for the yes/no criteria."""
+    events: tuple[Any, ...] = ()
+    """The scenario's events (``sitl.scenario`` event dataclasses), in time order."""
+    scenario_text: str = ""
+    """The scenario file's text, as the workers get it ("" = read ``scenario`` when planning)."""
+    mission_text: str = ""
+    """The mission file's text, likewise."""
+    cwd: Path = field(default_factory=Path.cwd)
+    """The folder relative paths are relative to (where the re-fly commands must run)."""
 
 
 @dataclass(frozen=True)
 class RunSpec:
-    """Everything one run needs (picklable, sent to the worker)."""
+    """Everything one run needs (picklable, sent to the worker, which may be another machine)."""
 
     index: int
     seed: int
     params: tuple[tuple[str, float], ...]
+    """(name, value) drawn for this run, sorted by name."""
     mission: str
+    """The mission file as the client names it (for the report and the re-fly command; never opened by the worker)."""
     scenario: str
+    """The scenario file, likewise."""
     speedup: float
     timeout_s: float
+    """Simulated s."""
     out_dir: str
+    """The run's folder on the client; the worker never writes there."""
+    mission_text: str = ""
+    """The mission file's content: the worker flies a copy of it."""
+    scenario_text: str = ""
+    """The scenario file's content, likewise."""
 
 
 @dataclass(frozen=True)
 class RunResult:
-    """What a run sends back."""
+    """What a run sends back: everything the client needs to write the run's files and the report."""
 
     spec: RunSpec
     summary: FlightSummary | None
@@ -121,6 +149,8 @@ class RunResult:
     """Why the flight could not be set up (then ``summary`` is None)."""
     track: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     """Down-sampled flown track: t (s), north, east, down (m)."""
+    files: tuple[tuple[str, bytes], ...] = ()
+    """The flight's files (path relative to the run's folder, content), written by the client into ``spec.out_dir``."""
 
 
 # --- the campaign file --------------------------------------------------------------------------------
@@ -145,8 +175,24 @@ def _param_limits(name: str) -> tuple[float, float, bool]:
     return d.min, d.max, d.ptype == INT32
 
 
+def clean_path(path: str | Path, cwd: Path | None = None) -> Path:
+    """``path`` without ``..`` and symlinks: relative to ``cwd`` if it lies inside it, else absolute."""
+    base = (cwd or Path.cwd()).resolve()
+    p = (base / path).resolve()
+    try:
+        return p.relative_to(base)
+    except ValueError:
+        return p
+
+
 def parse_campaign(table: Any, scenario: Path, cwd: Path | None = None) -> CampaignSpec:
-    """Validate a ``[campaign]`` table (as parsed from TOML) of the scenario file ``scenario``."""
+    """Validate a ``[campaign]`` table (as parsed from TOML) of the scenario file ``scenario``.
+
+    Relative paths are relative to ``cwd`` (default: the working folder); the spec's paths are clean
+    (``clean_path``) and it holds the mission file's text.
+    """
+    cwd = (cwd or Path.cwd()).resolve()
+    scenario = clean_path(scenario, cwd)
     where = f"{scenario}: [campaign]"
     if not isinstance(table, Mapping):
         raise CampaignError(f"{scenario}: has no [campaign] table (a campaign needs at least: mission = \"FILE\")")
@@ -157,7 +203,11 @@ def parse_campaign(table: Any, scenario: Path, cwd: Path | None = None) -> Campa
     mission = table.get("mission")
     if not isinstance(mission, str) or not mission:
         raise CampaignError(f"{where} mission: must be the path of a mission file (text), got {mission!r}")
-    mission_path = _resolve(Path(mission), scenario.parent, cwd or Path.cwd(), f"{where} mission")
+    mission_path = _resolve(Path(mission), cwd / scenario.parent, cwd, f"{where} mission")
+    try:
+        mission_text = mission_path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CampaignError(f"{where} mission: cannot read {clean_path(mission_path, cwd)}: {exc}") from None
     runs = table.get("runs", 10)
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise CampaignError(f"{where} runs: must be a whole number >= 1, got {runs!r}")
@@ -174,10 +224,12 @@ def parse_campaign(table: Any, scenario: Path, cwd: Path | None = None) -> Campa
     if not _number(timeout) or timeout <= 0:
         raise CampaignError(f"{where} timeout_s: must be a number of simulated seconds > 0, got {timeout!r}")
     ranges = _parse_ranges(table.get("ranges", {}), f"{where}.ranges")
-    return CampaignSpec(scenario, mission_path, runs, seed, float(speedup), float(timeout), ranges, criteria)
+    return CampaignSpec(scenario, clean_path(mission_path, cwd), runs, seed, float(speedup), float(timeout), ranges,
+                        criteria, mission_text=mission_text, cwd=cwd)
 
 
 def _resolve(path: Path, base: Path, cwd: Path, what: str) -> Path:
+    """The first of base/path, cwd/path that is a file (absolute), else CampaignError naming both."""
     if path.is_absolute():
         tried = [path]
     else:
@@ -185,7 +237,8 @@ def _resolve(path: Path, base: Path, cwd: Path, what: str) -> Path:
     for p in tried:
         if p.is_file():
             return p
-    raise CampaignError(f"{what}: file not found (looked for {' and '.join(str(t) for t in tried)})")
+    shown = dict.fromkeys(str(clean_path(t, cwd)) for t in tried)  # the same clean path once
+    raise CampaignError(f"{what}: file not found (looked for {' and '.join(shown)})")
 
 
 def _parse_criteria(table: Any, where: str) -> tuple[tuple[str, float | bool], ...]:
@@ -237,12 +290,21 @@ def load_campaign(path: str | Path, cwd: Path | None = None) -> CampaignSpec:
     """Read and validate a scenario file with a [campaign] table (CampaignError on any problem)."""
     from sitl.scenario import Scenario, ScenarioError
 
-    p = Path(path)
+    cwd = (cwd or Path.cwd()).resolve()
+    p = clean_path(path, cwd)
+    # Read once: the text the workers get is the text whose events the report lists.
     try:
-        scenario = Scenario.load(p)
+        text = (cwd / p).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CampaignError(f"{p}: cannot read scenario file: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise CampaignError(f"{p}: not UTF-8 text: {exc}") from None
+    try:
+        scenario = Scenario.parse(text, str(p))
     except ScenarioError as exc:
         raise CampaignError(str(exc)) from None
-    return parse_campaign(scenario.extra.get("campaign"), p, cwd)
+    spec = parse_campaign(scenario.extra.get("campaign"), p, cwd)
+    return replace(spec, events=scenario.events, scenario_text=text)
 
 
 # --- sampling -------------------------------------------------------------------------------------------
@@ -254,6 +316,8 @@ def plan_runs(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int |
     if n < 1:
         raise CampaignError(f"runs must be >= 1, got {n}")
     children = np.random.SeedSequence(spec.seed).spawn(n)
+    mission_text = spec.mission_text or (spec.cwd / spec.mission).read_text(encoding="utf-8")
+    scenario_text = spec.scenario_text or (spec.cwd / spec.scenario).read_text(encoding="utf-8")
     out = []
     for i, child in enumerate(children):
         sim_ss, param_ss = child.spawn(2)
@@ -268,7 +332,8 @@ def plan_runs(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int |
         out.append(RunSpec(
             index=i, seed=int(sim_ss.generate_state(1)[0] & 0x7FFFFFFF), params=tuple(params),
             mission=str(spec.mission), scenario=str(spec.scenario), speedup=spec.speedup, timeout_s=spec.timeout_s,
-            out_dir=str(Path(out_dir) / "runs" / f"run_{i:03d}"),
+            out_dir=str(Path(out_dir) / "runs" / f"run_{i:03d}"), mission_text=mission_text,
+            scenario_text=scenario_text,
         ))
     return out
 
@@ -277,19 +342,58 @@ def plan_runs(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int |
 
 
 def run_one(run: RunSpec) -> RunResult:
-    """Fly one run (in a worker); never raises for a failed flight: the result says what happened."""
-    try:
-        summary = fly_mission(run.mission, run.speedup, None, run.out_dir, run.scenario, run.seed, run.timeout_s,
-                              params=dict(run.params), log=None)
-    except Exception as exc:  # a run that cannot be set up is a failed run, not a failed campaign
-        return RunResult(run, None, f"{type(exc).__name__}: {exc}")
-    track = np.zeros((0, 4))
-    csv_path = Path(run.out_dir) / "track.csv"
-    if csv_path.is_file():
-        data = np.loadtxt(csv_path, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
-        step = max(1, math.ceil(len(data) / TRACK_POINTS))
-        track = data[::step]
-    return RunResult(run, summary, "", track)
+    """Fly one run in a temporary folder of this process's machine and return everything it produced.
+
+    Runs on the worker (a local process or a Dask worker, possibly on another machine): it opens no
+    file of the client's, writes nothing outside its temporary folder, and never raises for a
+    failed flight (the result says what happened).
+    """
+    with tempfile.TemporaryDirectory(prefix=f"quadsim-campaign-run{run.index:03d}-") as tmp:
+        work = Path(tmp)
+        # The names are kept (the mission loader goes by the suffix), each in its own folder so they cannot clash.
+        mission = work / "mission" / (Path(run.mission).name or "mission.txt")
+        scenario = work / "scenario" / (Path(run.scenario).name or "scenario.toml")
+        for f in (mission, scenario):
+            f.parent.mkdir()
+        mission.write_text(run.mission_text, encoding="utf-8")
+        scenario.write_text(run.scenario_text, encoding="utf-8")
+        flight = work / "flight"
+        summary: FlightSummary | None = None
+        error = ""
+        try:
+            summary = fly_mission(mission, run.speedup, None, flight, scenario, run.seed, run.timeout_s,
+                                  params=dict(run.params), log=None)
+        except Exception as exc:  # a run that cannot be set up is a failed run, not a failed campaign
+            error = f"{type(exc).__name__}: {exc}"
+            # Messages name the worker's copies; the user knows the files by the client's names.
+            error = error.replace(str(mission), run.mission).replace(str(scenario), run.scenario)
+        track = np.zeros((0, 4))
+        csv_path = flight / "track.csv"
+        if csv_path.is_file():
+            data = np.loadtxt(csv_path, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+            step = max(1, math.ceil(len(data) / TRACK_POINTS))
+            track = data[::step]
+        if summary is not None:
+            summary = replace(summary, mission=run.mission, out_dir=run.out_dir)
+            (flight / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
+        files = tuple((f.relative_to(flight).as_posix(), f.read_bytes())
+                      for f in sorted(flight.rglob("*")) if f.is_file()) if flight.is_dir() else ()
+    return RunResult(run, summary, error, track, files)
+
+
+def store_run(result: RunResult) -> RunResult:
+    """Write a run's files into its folder on the client (``result.spec.out_dir``), replacing an older run's."""
+    folder = Path(result.spec.out_dir)
+    if folder.is_dir():
+        shutil.rmtree(folder)  # files of an earlier campaign's run would look like this run's
+    folder.mkdir(parents=True)
+    for name, data in result.files:
+        target = folder / name
+        if folder.resolve() not in target.resolve().parents:
+            raise ValueError(f"run {result.spec.index}: file {name!r} is outside the run's folder")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    return result
 
 
 def _worker_init() -> None:
@@ -297,57 +401,58 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
 
+def _gather(futures: Mapping[Any, RunSpec], completed: Iterable[Any], cancel: Callable[[], Any],
+            progress: bool) -> list[RunResult]:
+    """Collect the runs as they finish (any executor's futures), write each one's files; results in run order.
+
+    The local pool and Dask both end here, so what the client writes cannot depend on where a run flew.
+    """
+    results: dict[int, RunResult] = {}
+    bar = tqdm(total=len(futures), desc="campaign", unit="run", disable=not progress)
+    try:
+        for fut in completed:
+            run = futures[fut]
+            try:
+                result = fut.result()
+            except Exception as exc:  # the worker process itself died, or the task was lost
+                result = RunResult(run, None, f"worker failed: {type(exc).__name__}: {exc}")
+            results[run.index] = store_run(result)
+            bar.update(1)
+    except BaseException:
+        cancel()
+        raise
+    finally:
+        bar.close()
+    return [results[r.index] for r in sorted(futures.values(), key=lambda r: r.index)]
+
+
 def run_local(runs: Sequence[RunSpec], jobs: int, progress: bool = True) -> list[RunResult]:
     """Run in ``jobs`` local worker processes; results in run order."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    results: dict[int, RunResult] = {}
-    bar = tqdm(total=len(runs), desc="campaign", unit="run", disable=not progress)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
-        pending = {pool.submit(run_one, r): r for r in runs}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    run = pending.pop(fut)
-                    try:
-                        results[run.index] = fut.result()
-                    except Exception as exc:  # the worker process itself died
-                        results[run.index] = RunResult(run, None, f"worker failed: {type(exc).__name__}: {exc}")
-                    bar.update(1)
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
-        finally:
-            bar.close()
-    return [results[r.index] for r in runs]
+        futures = {pool.submit(run_one, r): r for r in runs}
+        return _gather(futures, as_completed(futures), lambda: [f.cancel() for f in futures], progress)
 
 
-def run_dask(runs: Sequence[RunSpec], address: str, progress: bool = True) -> list[RunResult]:
+def run_dask(runs: Sequence[RunSpec], address: str, progress: bool = True,
+             say: Callable[[str], None] = lambda text: print(text, file=sys.stderr)) -> list[RunResult]:
     """Run on the Dask cluster whose scheduler is at ``address``; results in run order."""
     try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        raise RuntimeError("--scheduler needs Dask: pip install 'quadsim[dask]'") from exc
-    results: dict[int, RunResult] = {}
-    with Client(address, timeout=30) as client:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise CampaignError("--scheduler needs Dask: pip install 'quadsim[dask]'") from None
+    try:
+        client = Client(address, timeout=30)
+    except OSError as exc:
+        raise CampaignError(f"--scheduler {address}: cannot reach the Dask scheduler: {exc}") from None
+    with client:
+        if not client.scheduler_info().get("workers"):
+            say(f"no Dask worker is connected to {address} yet: the runs wait for one "
+                f"(start one with: dask worker {address})")
         futures = {client.submit(run_one, r, pure=False): r for r in runs}
-        bar = tqdm(total=len(runs), desc="campaign", unit="run", disable=not progress)
-        try:
-            for fut in as_completed(futures):
-                run = futures[fut]
-                try:
-                    results[run.index] = fut.result()
-                except Exception as exc:  # the task was lost (worker died)
-                    results[run.index] = RunResult(run, None, f"task failed: {type(exc).__name__}: {exc}")
-                bar.update(1)
-        except BaseException:
-            client.cancel(list(futures))
-            raise
-        finally:
-            bar.close()
-    return [results[r.index] for r in runs]
+        return _gather(futures, dask_completed(futures), lambda: client.cancel(list(futures)), progress)
 
 
 # --- judging and reporting -------------------------------------------------------------------------------
@@ -372,6 +477,64 @@ def evaluate(criteria: Iterable[tuple[str, float | bool]], summary: FlightSummar
         else:
             raise ValueError(f"unknown criterion {name!r}")
     return out
+
+
+def describe_event(event: Any) -> str:
+    """What a scenario event does, in words and units."""
+    from sitl.scenario import GustEvent, PushEvent, RampEvent, RotorFailEvent, SetEvent, TwistEvent
+
+    if isinstance(event, SetEvent):
+        text = "set " + ", ".join(f"{n} = {v:g}" for n, v in event.params)
+    elif isinstance(event, RampEvent):
+        text = "ramp " + ", ".join(f"{n} to {v:g}" for n, v in event.params) + f" over {event.duration:g} s"
+    elif isinstance(event, GustEvent):
+        text = (f"gust (1-cosine): peak {event.speed:g} m/s from {event.direction:g} deg, "
+                f"lasting {event.duration:g} s")
+    elif isinstance(event, RotorFailEvent):
+        rotors = ", ".join(str(r) for r in event.rotors)
+        what = "fails (no thrust)" if event.multiplier == 0 else f"thrust x{event.multiplier:g}"
+        text = f"rotor{'s' if len(event.rotors) > 1 else ''} {rotors} {what}"
+    elif isinstance(event, PushEvent):
+        n, e, d = event.accel_ned
+        text = f"push: {n:g}, {e:g}, {d:g} m/s^2 (north, east, down) for {event.duration:g} s"
+    elif isinstance(event, TwistEvent):
+        x, y, z = event.alpha_frd
+        text = f"twist: {x:g}, {y:g}, {z:g} rad/s^2 (body forward, right, down) for {event.duration:g} s"
+    else:
+        text = type(event).__name__
+    return f"{text} ({event.note})" if getattr(event, "note", "") else text
+
+
+def param_text(value: float) -> str:
+    """A parameter value as the vehicle stores it: the shortest text of its float32 (PARAM_SET sends float32).
+
+    Setting this text gives the vehicle bit for bit the value the run had, in fewer digits than the
+    float64 draw.
+    """
+    return np.format_float_positional(np.float32(value), unique=True, trim="-")
+
+
+def _number_text(value: float) -> str:
+    text = repr(float(value))
+    return text[:-2] if text.endswith(".0") else text
+
+
+def refly_argv(run: RunSpec) -> list[str]:
+    """``quad-sim fly`` arguments that fly run ``run`` again on its own: its seed, scenario and drawn parameters.
+
+    Paths are the client's (relative to the campaign's working folder); the flight goes to
+    ``<run folder>/refly``.
+    """
+    argv = ["fly", run.mission, "--scenario", run.scenario, "--seed", str(run.seed),
+            "--speedup", _number_text(run.speedup), "--timeout", _number_text(run.timeout_s)]
+    for name, value in run.params:
+        argv += ["--param", f"{name}={param_text(value)}"]
+    return [*argv, "--out", str(Path(run.out_dir) / "refly")]
+
+
+def refly_command(run: RunSpec) -> str:
+    """``refly_argv`` as one shell command line."""
+    return "quad-sim " + shlex.join(refly_argv(run))
 
 
 def _fmt(v: float, digits: int = 2) -> str:
@@ -440,8 +603,19 @@ def write_report(out_dir: str | Path, spec: CampaignSpec, results: Sequence[RunR
         "",
         f"- scenario: `{spec.scenario}`",
         f"- mission: `{spec.mission}`",
+        f"- working folder (paths are relative to it): `{spec.cwd}`",
         f"- runs: {len(results)}, base seed {spec.seed}, speed-up {spec.speedup:g}, time-out {spec.timeout_s:g} s",
         f"- result: **{'PASS' if ok else 'FAIL'}**: {sum(passed)} of {len(results)} runs met every criterion",
+        "",
+        "## Scenario events",
+        "",
+    ]
+    if spec.events:
+        md += ["Every run gets these; t is simulated seconds after arming.", "", "| t (s) | event |", "|---|---|"]
+        md += [f"| {e.t:g} | {describe_event(e)} |" for e in spec.events]
+    else:
+        md.append("The scenario has no timed events.")
+    md += [
         "",
         "## Criteria",
         "",
@@ -469,15 +643,27 @@ def write_report(out_dir: str | Path, spec: CampaignSpec, results: Sequence[RunR
     if problems:
         md += ["", "## Runs that did not complete", ""]
         md += [f"- run {i}: {text.splitlines()[0] if text else 'not completed'}" for i, text in problems]
-    md += ["", "## Plots", "", f"![tracking error]({plots['tracking_error']})"]
+    md += ["", "## Re-fly a single run", "",
+           f"From `{spec.cwd}`: the run's seed, scenario and drawn parameters (as the vehicle stores them, "
+           "float32), into the run's folder `refly/`.", ""]
+    for r, p in zip(results, passed):
+        tags = [t for t, on in (("worst", worst is not None and r.spec.index == results[worst].spec.index),
+                                ("FAIL", not p)) if on]
+        md += [f"- run {r.spec.index}" + (f" ({', '.join(tags)})" if tags else "") + ":", "",
+               "  ```", f"  {refly_command(r.spec)}", "  ```", ""]
+    md += ["## Plots", "", f"![tracking error]({plots['tracking_error']})"]
     if "worst_run_path" in plots:
         md.append(f"![worst run]({plots['worst_run_path']})")
+    else:
+        md += ["", "No run flew, so there is no path plot."]
     md.append("")
     (out / "report.md").write_text("\n".join(md))
 
     report = {
         "scenario": str(spec.scenario),
         "mission": str(spec.mission),
+        "cwd": str(spec.cwd),
+        "events": [{"t_s": e.t, "event": describe_event(e)} for e in spec.events],
         "base_seed": spec.seed,
         "speedup": spec.speedup,
         "timeout_s": spec.timeout_s,
@@ -489,7 +675,7 @@ def write_report(out_dir: str | Path, spec: CampaignSpec, results: Sequence[RunR
         "runs": [
             {
                 "index": r.spec.index, "seed": r.spec.seed, "params": dict(r.spec.params), "out_dir": r.spec.out_dir,
-                "passed": p, "criteria": v, "error": r.error,
+                "passed": p, "criteria": v, "error": r.error, "refly": refly_command(r.spec),
                 "summary": r.summary.to_dict() if r.summary is not None else None,
             }
             for r, v, p in zip(results, verdicts, passed)
@@ -527,8 +713,17 @@ def main(args: Any, say: Callable[[str], None] = print) -> int:
     except CampaignError as exc:
         print(f"quad-sim campaign: error: {exc}", file=sys.stderr)
         return 2
-    passed = sum(all(evaluate(spec.criteria, r.summary).values()) for r in results)
-    say(f"{passed} of {len(results)} runs passed every criterion; report: {Path(args.out) / 'report.md'}")
+    verdicts = [evaluate(spec.criteria, r.summary) for r in results]
+    failed = [r for r, v in zip(results, verdicts) if not all(v.values())]
+    say(f"{len(results) - len(failed)} of {len(results)} runs passed every criterion; "
+        f"report: {clean_path(Path(args.out) / 'report.md')}")
+    worst = _worst(results, verdicts)
+    if worst is not None and results[worst] not in failed:
+        say(f"re-fly the worst run ({results[worst].spec.index}): {refly_command(results[worst].spec)}")
+    for r in failed[:_FAILED_SHOWN]:
+        say(f"re-fly failed run {r.spec.index}: {refly_command(r.spec)}")
+    if len(failed) > _FAILED_SHOWN:
+        say(f"... and {len(failed) - _FAILED_SHOWN} more failed runs: their commands are in the report")
     return 0 if ok else 1
 
 

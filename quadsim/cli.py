@@ -1,11 +1,14 @@
 """``quad-sim``: start a simulated vehicle (like ArduPilot's sim_vehicle.py) and the user-facing jobs.
 
-    quad-sim [run] [--instance N] [--speedup S] [--home LAT,LON,ALT,HDG] [--seed N] [--scenario FILE]
-                   [--state-dir DIR] [--out CONN ...] [--no-default-links]
+    quad-sim [run] [--instance N] [--count N [--spacing M]] [--speedup S] [--home LAT,LON,ALT,HDG] [--seed N]
+                   [--scenario FILE] [--state-dir DIR] [--wipe] [--autopilot px4|generic] [--out CONN ...]
+                   [--no-default-links]
     quad-sim fly MISSION_FILE [--speedup S] [--instance N] [--out DIR] [--scenario FILE] [--seed N]
                  [--timeout SIMSECONDS] [--param NAME=VALUE ...] [--default-links] [--link CONN ...]
+    quad-sim download OUT.plan|OUT.txt [--instance N | --connect CONN] [--timeout S]
     quad-sim campaign SCENARIO.toml [--runs N] [--jobs J] [--scheduler tcp://HOST:PORT] [--out DIR]
     quad-sim reproduce [SECTION ...] [--out DIR] ...     (see quad-sim reproduce --help)
+    quad-sim warmup                                      (compile the flight code ahead, once after install)
 """
 
 from __future__ import annotations
@@ -18,7 +21,11 @@ import threading
 from pathlib import Path
 from typing import Sequence
 
-_COMMANDS = ("run", "fly", "campaign", "reproduce")
+_COMMANDS = ("run", "fly", "campaign", "reproduce", "warmup", "download")
+
+SPACING_M = 3.0
+"""Default distance between the homes of ``--count`` vehicles: PX4's multi-vehicle script
+(Tools/simulation/gazebo-classic/sitl_multiple_run.sh) spawns instance N at y = 3 N m."""
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -70,6 +77,8 @@ def _add_vehicle_options(p: argparse.ArgumentParser, speedup: float, instance_de
     p.add_argument("--home", default=None, help="LAT,LON,ALT[,HDG] of the start (default -35.363261,149.165230,584,0)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="simulator random seed (default 0)")
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML file of timed disturbances")
+    p.add_argument("--autopilot", choices=("px4", "generic"), default="px4",
+                   help="identity toward ground stations: px4 (default) or generic (MAV_AUTOPILOT_GENERIC)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulated MAVLink quadcopter: start one (default), fly a mission file, run a Monte Carlo "
                     "campaign, or reproduce the paper.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="{run,fly,campaign,reproduce}")
+    sub = parser.add_subparsers(dest="command", metavar="{run,fly,campaign,reproduce,warmup,download}")
 
     run = sub.add_parser("run", help="start the simulator and the autopilot and wait for ground stations (default)",
                          description="Start the simulator and the autopilot of one vehicle; Ctrl-C stops both.")
@@ -91,6 +100,14 @@ def build_parser() -> argparse.ArgumentParser:
                           "may repeat")
     run.add_argument("--no-default-links", action="store_true",
                      help="do not send to 127.0.0.1:14550 and 127.0.0.1:14540+N")
+    run.add_argument("--wipe", "-w", action="store_true",
+                     help="start from default parameters and no mission (like sim_vehicle.py -w)")
+    run.add_argument("--count", type=_positive_int, default=1,
+                     help="start N vehicles, instances --instance .. --instance+N-1, all sending to QGroundControl "
+                          "on 14550 with system ids N+1 (default 1)")
+    run.add_argument("--spacing", type=float, default=SPACING_M, metavar="M",
+                     help=f"with --count: vehicle k starts k*M metres north of --home (default {SPACING_M:g}, as PX4's "
+                          "multi-vehicle script)")
 
     fly = sub.add_parser("fly", help="fly a mission file on a new vehicle and report how it went",
                          description="Fly a QGC WPL 110 mission file as a ground station over MAVLink; writes track.csv, "
@@ -104,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--default-links", action="store_true",
                      help="also send to 14550 / 14540+N, to watch the flight in QGroundControl")
     fly.add_argument("--link", action="append", default=[], metavar="CONN", help="extra autopilot link; may repeat")
+    fly.add_argument("--wipe", "-w", action="store_true",
+                     help="accepted for sim_vehicle.py habits: fly always starts wiped (a fresh state folder, "
+                          "default parameters, no stored mission)")
 
     camp = sub.add_parser("campaign", help="Monte Carlo runs of a mission over seeds and parameter ranges",
                           description="Run the [campaign] of a scenario file; writes report.md, report.json and plots. "
@@ -117,7 +137,22 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--speedup", type=_speedup, default=None, help="simulator speed-up (default: the file's, else 0)")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+    down = sub.add_parser("download", help="save what is on a vehicle (mission, geofence, rally points) to a file",
+                          description="Download a running vehicle's mission, and its geofence and rally points when it has "
+                                      "them, into a QGroundControl .plan file (OUT.plan) or a QGC WPL 110 file (any other "
+                                      "name; mission only).")
+    down.add_argument("file", type=Path, help="output file: NAME.plan (QGC plan, JSON) or NAME.txt (QGC WPL 110)")
+    where = down.add_mutually_exclusive_group()
+    where.add_argument("--instance", type=_non_negative_int, default=None,
+                       help="the vehicle of instance N, listening on its API port 14540+N (default 0)")
+    where.add_argument("--connect", default=None, metavar="CONN",
+                       help="pymavlink connection string where the vehicle sends to, e.g. udpin:127.0.0.1:14551")
+    down.add_argument("--timeout", type=float, default=15.0, help="wall seconds to wait for the vehicle (default 15)")
+
     sub.add_parser("reproduce", help="reproduce the paper's experiments (quad-sim reproduce --help)", add_help=False)
+    sub.add_parser("warmup", help="compile the simulator and autopilot code ahead (about 45 s, once after install)",
+                   description="Start a vehicle at full speed, fly a 2 m hop and stop: every numba kernel is then "
+                               "compiled and cached, so later starts take under a second.")
     return parser
 
 
@@ -134,38 +169,101 @@ def _install_signal_handlers() -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """Start ``--count`` vehicles (default 1) and keep them running until Ctrl-C or one of them ends."""
     from autopilot.app import default_state_dir
-    from quadsim.launcher import VehicleProcesses, VehicleStartError
+    from quadsim.launcher import MAX_INSTANCE, VehicleProcesses, VehicleStartError, group_homes
 
-    state_dir = args.state_dir if args.state_dir is not None else default_state_dir(args.instance)
+    count = args.count
+    if args.instance + count - 1 > MAX_INSTANCE:
+        print(f"quad-sim: error: --instance {args.instance} --count {count} goes past instance {MAX_INSTANCE}",
+              file=sys.stderr)
+        return 2
+    if count > 1 and args.state_dir is not None:
+        print("quad-sim: error: --state-dir holds one vehicle's state; with --count each vehicle uses its own "
+              "default folder (quadsim/vehicle-N)", file=sys.stderr)
+        return 2
 
-    def on_text(t: float, severity: int, text: str) -> None:
-        print(f"[{t:8.1f} s] vehicle: {text}", flush=True)
+    def on_text_of(sysid: int):
+        def on_text(t: float, severity: int, text: str) -> None:
+            print(f"[{t:8.1f} s] vehicle {sysid}: {text}" if count > 1 else f"[{t:8.1f} s] vehicle: {text}", flush=True)
+        return on_text
 
     try:
-        procs = VehicleProcesses(args.instance, args.speedup, home=args.home, seed=args.seed, scenario=args.scenario,
-                                 state_dir=state_dir, out=args.out, default_links=not args.no_default_links,
-                                 on_statustext=on_text)
+        homes = [args.home] if count == 1 else group_homes(args.home, count, args.spacing)
+        fleet = []
+        for k in range(count):
+            instance = args.instance + k
+            state_dir = args.state_dir if args.state_dir is not None else default_state_dir(instance)
+            fleet.append(VehicleProcesses(instance, args.speedup, home=homes[k], seed=args.seed,
+                                          scenario=args.scenario, state_dir=state_dir, out=args.out,
+                                          default_links=not args.no_default_links, autopilot=args.autopilot,
+                                          wipe=args.wipe, on_statustext=on_text_of(instance + 1)))
     except ValueError as exc:
         print(f"quad-sim: error: {exc}", file=sys.stderr)
         return 2
-    print(f"starting vehicle {args.instance + 1} (simulator and autopilot, speed-up {args.speedup:g}) ...", flush=True)
+    which = f"vehicle {args.instance + 1}" if count == 1 else f"vehicles {args.instance + 1}..{args.instance + count}"
+    print(f"starting {which} (simulator and autopilot, speed-up {args.speedup:g}) ...", flush=True)
+    started: list = []
     try:
-        with procs:
+        for procs in fleet:
+            procs.start()
+            started.append(procs)
             print(procs.connection_help(), flush=True)
-            print("Ctrl-C stops both processes.", flush=True)
-            while True:
+        print("Ctrl-C stops " + ("both processes." if count == 1 else f"all {2 * count} processes."), flush=True)
+        while True:
+            for procs in started:
                 problem = procs.check_alive()
                 if problem:
                     print(f"quad-sim: {problem}", file=sys.stderr)
                     return 1
-                threading.Event().wait(0.5)
+            threading.Event().wait(0.5)
     except VehicleStartError as exc:
         print(f"quad-sim: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("\nstopped", flush=True)
         return 0
+    finally:
+        for procs in reversed(started):
+            procs.stop()
+
+
+def cmd_download(args: argparse.Namespace) -> int:
+    """``quad-sim download``: 0 when the file was written, 1 when the vehicle did not answer, 2 on a bad request."""
+    from quadcore.wire.ports import API_BASE_PORT
+    from quadsim.gcs import GcsError, GroundStation, VehicleTimeout
+    from quadsim.planfile import save_plan_or_wpl
+
+    instance = 0 if args.instance is None else args.instance
+    address = args.connect or f"udpin:127.0.0.1:{API_BASE_PORT + instance}"
+    target = None if args.connect else instance + 1
+    try:
+        gcs = GroundStation(address, target)
+    except OSError as exc:
+        print(f"quad-sim download: error: cannot open {address}: {exc}", file=sys.stderr)
+        return 2
+    with gcs:
+        try:
+            gcs.wait_heartbeat(args.timeout)
+            try:
+                gcs.wait_ready(min(args.timeout, 5.0))  # HOME_POSITION becomes the plan's planned home
+            except VehicleTimeout:
+                pass
+            got = gcs.download_plan()
+        except GcsError as exc:
+            print(f"quad-sim download: error: {exc}", file=sys.stderr)
+            return 1
+    try:
+        kind = save_plan_or_wpl(args.file, got.mission, got.fence, got.rally, got.home)
+    except (ValueError, OSError) as exc:
+        print(f"quad-sim download: error: {exc}", file=sys.stderr)
+        return 2
+    for note in got.notes:
+        print(f"quad-sim download: {note}", file=sys.stderr)
+    extra = f", {len(got.fence)} geofence shapes, {len(got.rally)} rally points" if kind == "plan" else ""
+    print(f"saved {len(got.mission)} mission items{extra} of vehicle {gcs.target_system} to {args.file} "
+          f"({'QGC plan' if kind == 'plan' else 'QGC WPL 110'})")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -188,10 +286,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             from quadsim import fly
 
             return fly.main(args)
+        if args.command == "download":
+            return cmd_download(args)
         if args.command == "campaign":
             from quadsim import campaign
 
             return campaign.main(args)
+        if args.command == "warmup":
+            from quadsim import warmup
+
+            return warmup.main()
         return cmd_run(args)
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)

@@ -46,7 +46,8 @@ from autopilot.mission import (
     MissionItem,
     item_position_ned,
 )
-from quadsim.gcs import GcsError, GroundStation, ParamError, VehicleTimeout, load_mission
+from quadsim.gcs import GcsError, GroundStation, ParamError, VehicleTimeout
+from quadsim.planfile import load_plan_or_wpl
 from quadsim.launcher import VehicleProcesses, VehicleStartError
 from quadcore.frames import GeoOrigin
 
@@ -302,6 +303,8 @@ class FlightSummary:
     flight_wall_s: float = 0.0
     """Wall seconds from the mission start to its end (flight_time_s / flight_wall_s = real-time factor)."""
     statustexts: tuple[str, ...] = field(default=())
+    notes: tuple[str, ...] = field(default=())
+    """What did not go as the file asked but did not stop the flight (e.g. a geofence the vehicle refused)."""
 
     @property
     def all_waypoints_reached(self) -> bool:
@@ -337,7 +340,7 @@ class FlightSummary:
             waypoints=wps, planned_path=tuple(tuple(f(c) for c in p) for p in d["planned_path"]),
             out_dir=d["out_dir"], wall_time_s=float(d.get("wall_time_s", 0.0)),
             flight_wall_s=float(d.get("flight_wall_s", 0.0)),
-            statustexts=tuple(d.get("statustexts", ())),
+            statustexts=tuple(d.get("statustexts", ())), notes=tuple(d.get("notes", ())),
         )
 
 
@@ -470,6 +473,8 @@ def format_summary(s: FlightSummary) -> str:
         lines.append(f"    {w.seq:3d} {w.name:<16} {when}  closest {w.closest_m:6.2f} m ({radius})  {ok}")
     for name, value in s.params:
         lines.append(f"  param {name} = {value:g}")
+    for note in s.notes:
+        lines.append(f"  WARNING: {note}")
     lines.append(f"  files in {s.out_dir}: track.csv path.png summary.json flight.tlog")
     return "\n".join(lines)
 
@@ -508,8 +513,13 @@ def fly_mission(
     out: Sequence[str] = (),
     log: Callable[[str], None] | None = print,
     plot: bool = True,
+    autopilot: str = "px4",
 ) -> FlightSummary:
-    """Fly the mission file on a new vehicle and return its FlightSummary (files in ``out_dir``).
+    """Fly the mission file (QGC WPL 110 or QGC .plan) on a new vehicle and return its FlightSummary.
+
+    The files go to ``out_dir``. A .plan's geofence and rally points are uploaded after the
+    mission; if the vehicle refuses them the flight goes on with the mission only, and the
+    refusal is printed and kept in ``FlightSummary.notes``.
 
     ``timeout``: simulated seconds from arming. ``params``: vehicle parameters to set before the
     upload (e.g. SIM_WIND_SPD). ``default_links``: keep the autopilot's links to 14550 / 14540+N
@@ -525,7 +535,8 @@ def fly_mission(
                 log(text)
 
     mission_path = Path(mission_path)
-    items = load_mission(mission_path)  # ValueError with file and line
+    # The whole file is checked (a plan's fence and rally points too) before anything starts.
+    items = load_plan_or_wpl(mission_path)[0].items  # ValueError with file and line or item
     if not items:
         raise ValueError(f"{mission_path}: the mission has no items")
     if not (math.isfinite(timeout) and timeout > 0):
@@ -540,7 +551,7 @@ def fly_mission(
 
     procs = VehicleProcesses(instance, speedup, home=home, seed=seed, scenario=scenario, out=out,
                              default_links=default_links, log=out_dir / "logs", tlog=out_dir / "flight.tlog",
-                             on_statustext=on_text)
+                             on_statustext=on_text, autopilot=autopilot)
     applied: list[tuple[str, float]] = []
     completed, reason = False, ""
     try:
@@ -560,10 +571,14 @@ def fly_mission(
             for name, value in (params or {}).items():
                 applied.append((name, gcs.set_param(name, value)))
             settings = _read_settings(gcs)
-            n = gcs.upload_mission(items)
+            uploaded = gcs.upload_plan(mission_path)
         except GcsError as exc:
             raise FlyError(str(exc)) from exc
-        say(f"uploaded {n} mission items from {mission_path}")
+        extra = "".join(f", {k} {what}" for k, what in ((uploaded.fence_items, "geofence items"),
+                                                         (uploaded.rally_items, "rally points")) if k)
+        say(f"uploaded {uploaded.mission_items} mission items{extra} from {mission_path}")
+        for problem in uploaded.refused:
+            say(f"WARNING: {problem}")
         origin = gcs.origin() or procs.home
         start_ned = gcs.position_ned()
         plan = plan_mission(items, origin, start_ned, settings)
@@ -619,6 +634,7 @@ def fly_mission(
         mission=str(mission_path), completed=completed, reason=reason, instance=procs.instance, seed=seed,
         speedup=float(speedup), params=tuple(applied), planned_path=tuple(map(_tup, planned_polyline(plan))),
         out_dir=str(out_dir), wall_time_s=time.monotonic() - wall0, flight_wall_s=flight_wall, statustexts=texts,
+        notes=uploaded.refused,
         **figures,
     )
     write_track_csv(out_dir / "track.csv", track, active, err, plan)
@@ -634,7 +650,8 @@ def main(args: Any) -> int:
     try:
         summary = fly_mission(args.mission, args.speedup, args.instance, args.out, args.scenario, args.seed,
                               args.timeout, params=dict(args.param), home=args.home,
-                              default_links=args.default_links, out=args.link)
+                              default_links=args.default_links, out=args.link,
+                              autopilot=getattr(args, "autopilot", "px4"))
     except (ValueError, FlyError) as exc:
         print(f"quad-sim fly: error: {exc}", file=sys.stderr)
         return 2

@@ -24,17 +24,21 @@ import struct
 import socket
 import threading
 import time
+import warnings
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterator, Sequence
 
 import numpy as np
 from pymavlink import mavutil
+# The ground station speaks MAVLink 2 whatever MAVLINK20 says: mavutil's module-level dialect is
+# picked from the environment when mavutil is first imported (MAVLink 1 without MAVLINK20), and
+# MISSION_COUNT / MISSION_ITEM_INT / MISSION_ACK need their MAVLink 2 mission_type field.
+from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mission import Mission, MissionItem, load_wpl
+from autopilot.mission import Mission, MissionItem, item_from_int_message
 from quadcore.frames import GeoOrigin
-
-mavlink = mavutil.mavlink
 
 PX4_MODES: dict[str, tuple[int, int]] = {
     "MISSION": (4, 4),
@@ -121,6 +125,19 @@ class CommandError(GcsError):
 class MissionUploadError(GcsError):
     """The mission upload was refused or timed out."""
 
+    def __init__(self, text: str, result: int | None = None) -> None:
+        super().__init__(text)
+        self.result = result
+        """The MAV_MISSION_RESULT of the vehicle's MISSION_ACK, None for a time-out."""
+
+
+class MissionDownloadError(GcsError):
+    """A mission (or fence, or rally) download was refused or timed out."""
+
+
+class PlanWarning(UserWarning):
+    """Part of a plan (its geofence or rally points) was not uploaded: the vehicle refused it."""
+
 
 class ParamError(GcsError):
     """A parameter is unknown to the vehicle or its value was refused."""
@@ -132,17 +149,85 @@ def _enum_name(enum: str, value: int) -> str:
 
 
 def load_mission(path: str | Path) -> tuple[MissionItem, ...]:
-    """The items of a QGC WPL 110 file, read and validated by the vehicle's own loader.
+    """The mission items of a QGC WPL 110 file or a QGC .plan file, validated by the vehicle's own checks.
 
-    Raises ``ValueError`` naming the file (and line) on any problem.
+    Raises ``ValueError`` naming the file (and line or item) on any problem. A plan's geofence and
+    rally points are not part of the result: ``quadsim.planfile.load_plan_or_wpl`` gives them.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"{p}: mission file not found")
-    try:
-        return tuple(load_wpl(p).items)
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read mission file: {exc.strerror or exc}") from None
+    from quadsim.planfile import load_plan_or_wpl
+
+    return tuple(load_plan_or_wpl(path)[0].items)
+
+
+STATUSTEXT_CHUNK = 50
+"""Characters of STATUSTEXT.text: a longer message comes in chunks of this size (MAVLink 2 id / chunk_seq)."""
+STATUSTEXT_STALE_S = 2.0
+"""Wall seconds after which a long STATUSTEXT whose last chunk never came is shown as far as it got."""
+
+
+@dataclass(frozen=True)
+class TextChunks:
+    """The chunks received so far of one long STATUSTEXT (MAVLink 2 ``id`` != 0)."""
+
+    severity: int
+    """MAV_SEVERITY of the first chunk received."""
+    parts: tuple[tuple[int, str], ...]
+    """(chunk_seq, text) received, in arrival order."""
+    started: float
+    """Wall-clock time (monotonic s) of the first chunk."""
+
+
+def add_text_chunk(pending: TextChunks | None, severity: int, chunk_seq: int, text: str,
+                   now: float) -> tuple[TextChunks | None, str | None]:
+    """Add one chunk of a long STATUSTEXT; returns (what is still pending, the whole text once complete).
+
+    MAVLink 2 (common.xml STATUSTEXT): the chunks of one message share ``id``; ``chunk_seq`` counts
+    from 0; a chunk shorter than 50 characters (its text ends in NUL) is the last one. A chunk
+    seen twice keeps its first copy. Missing chunks before the last are shown as "...".
+    """
+    base = pending or TextChunks(int(severity), (), now)
+    seen = {seq for seq, _ in base.parts}
+    parts = base.parts if chunk_seq in seen else (*base.parts, (int(chunk_seq), text))
+    state = TextChunks(base.severity, parts, base.started)
+    if len(text) >= STATUSTEXT_CHUNK:
+        return state, None
+    return None, join_text_chunks(state, last=chunk_seq)
+
+
+def join_text_chunks(chunks: TextChunks, last: int | None = None) -> str:
+    """The text of chunks 0..last (all received ones without ``last``), "..." for each missing one."""
+    by_seq = dict(chunks.parts)
+    end = max(by_seq) if last is None else last
+    return "".join(by_seq.get(k, "...") for k in range(end + 1))
+
+
+@dataclass(frozen=True)
+class PlanUpload:
+    """What ``GroundStation.upload_plan`` put on the vehicle."""
+
+    mission_items: int
+    """Mission items uploaded."""
+    fence_items: int
+    """Geofence items uploaded (0: none in the plan, or refused)."""
+    rally_items: int
+    """Rally points uploaded (0: none in the plan, or refused)."""
+    refused: tuple[str, ...]
+    """One message per part of the plan the vehicle refused (its geofence, its rally points)."""
+
+
+@dataclass(frozen=True)
+class PlanDownload:
+    """What ``GroundStation.download_plan`` read from the vehicle."""
+
+    mission: Mission
+    fence: Any
+    """quadsim.planfile.Geofence (empty when the vehicle has none or no fence support)."""
+    rally: tuple[Any, ...]
+    """quadsim.planfile.RallyPoint of each rally point."""
+    home: tuple[float, float, float] | None
+    """The vehicle's home (lat deg, lon deg, alt m AMSL), None before a HOME_POSITION."""
+    notes: tuple[str, ...]
+    """Why a fence or rally list could not be read (e.g. refused by the vehicle)."""
 
 
 class GroundStation:
@@ -184,6 +269,13 @@ class GroundStation:
         self._on_statustext = on_statustext
         self._tlog: BinaryIO | None = open(tlog, "wb") if tlog is not None else None
         self.mav = mavutil.mavlink_connection(address, source_system=source_system, source_component=source_component)
+        # MAVLink 2 on this connection only. first_byte=False also keeps mavutil from "auto-switching"
+        # on the first MAVLink 2 packet, which would set MAVLINK20 and re-select the dialect of every
+        # pymavlink user in the process.
+        self.mav.mav = mavlink.MAVLink(self.mav, srcSystem=source_system, srcComponent=source_component)
+        self.mav.mav.robust_parsing = True
+        self.mav.WIRE_PROTOCOL_VERSION = "2.0"
+        self.mav.first_byte = False
         port = getattr(self.mav, "port", None)
         if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
             # At a high speed-up telemetry comes in bursts; a large buffer rides out a slow moment of this reader.
@@ -206,6 +298,7 @@ class GroundStation:
         self._timeline: list[tuple[float, str, int]] = []
         self._last_noted: dict[str, int] = {}
         self._statustexts: list[tuple[float, int, str]] = []
+        self._text_chunks: dict[int, TextChunks] = {}
         self._home: GeoOrigin | None = None
         self._origin: GeoOrigin | None = None
         self._capabilities: int | None = None
@@ -265,6 +358,9 @@ class GroundStation:
                 except Exception as exc:  # keep reading; the waiters report it
                     self._reader_error = f"ground station failed on {msg.get_type()}: {exc!r}"
                 msg = self.mav.recv_msg()  # drain what pymavlink already buffered
+            if self._text_chunks:
+                with self._cond:
+                    self._flush_text_chunks(time.monotonic() - STATUSTEXT_STALE_S)
 
     def _write_tlog(self, buf: bytes) -> None:
         with self._tlog_lock:
@@ -329,10 +425,31 @@ class GroundStation:
         elif mtype == "PARAM_VALUE":
             self._param_types[msg.param_id] = int(msg.param_type)
         elif mtype == "STATUSTEXT":
-            entry = (self._sim_time, int(msg.severity), msg.text)
-            self._statustexts.append(entry)
-            if self._on_statustext is not None:
-                self._on_statustext(*entry)
+            text_id = int(getattr(msg, "id", 0) or 0)
+            if text_id == 0:  # the whole message (or a MAVLink 1 sender)
+                self._emit_text(int(msg.severity), msg.text)
+                return
+            before = self._text_chunks.get(text_id)
+            pending, whole = add_text_chunk(before, int(msg.severity), int(getattr(msg, "chunk_seq", 0)),
+                                            msg.text, time.monotonic())
+            if whole is not None:
+                self._text_chunks.pop(text_id, None)
+                self._emit_text(before.severity if before is not None else int(msg.severity), whole)
+            elif pending is not None:
+                self._text_chunks[text_id] = pending
+
+    def _emit_text(self, severity: int, text: str) -> None:
+        entry = (self._sim_time, severity, text)
+        self._statustexts.append(entry)
+        if self._on_statustext is not None:
+            self._on_statustext(*entry)
+
+    def _flush_text_chunks(self, older_than: float) -> None:
+        """Show the long STATUSTEXTs whose last chunk has not come since ``older_than`` (lock held)."""
+        for text_id, chunks in list(self._text_chunks.items()):
+            if chunks.started <= older_than:
+                del self._text_chunks[text_id]
+                self._emit_text(chunks.severity, join_text_chunks(chunks) + "...")
 
     def _note(self, kind: str, value: int) -> None:
         """Record a change of the vehicle's armed state, current mission item or landed state."""
@@ -683,57 +800,23 @@ class GroundStation:
     # -- missions -----------------------------------------------------------------------------------------
 
     def upload_mission(self, mission: str | Path | Mission | Sequence[Any], timeout_wall: float = 1.5, retries: int = 5) -> int:
-        """Upload a mission file (QGC WPL 110), a Mission, or items with MISSION_ITEM_INT fields; returns the count.
+        """Upload a mission and return its number of items.
 
+        ``mission``: a file (QGC WPL 110 or QGC .plan), a Mission, or items with MISSION_ITEM_INT
+        fields. A .plan's geofence and rally points are uploaded too (``upload_plan``); when the
+        vehicle refuses them a ``PlanWarning`` says so and the mission is flown without them.
         The GCS side of the MAVLink mission protocol: MISSION_COUNT, then each MISSION_REQUEST_INT
         (or legacy MISSION_REQUEST) answered with MISSION_ITEM_INT, until MISSION_ACK. COUNT is
         re-sent while nothing is requested; ``retries`` silent periods of ``timeout_wall`` cancel.
-        Progress (reached items, mission state) restarts on success.
+        Progress (reached items, mission state) restarts on success. MissionUploadError if refused.
         """
         if isinstance(mission, (str, Path)):
-            items = load_mission(mission)
-        elif isinstance(mission, Mission):
-            items = mission.items
-        else:
-            items = tuple(mission)
-        n = len(items)
-        sent: set[int] = set()
-        silent = 0
-        with self._subscription("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") as q:
-            self._send(self.mav.mav.mission_count_send, self.target_system, self.target_component, n, 0)
-            while True:
-                try:
-                    msg = q.get(timeout=timeout_wall)
-                except queue.Empty:
-                    silent += 1
-                    self._check_alive()
-                    if silent > retries:
-                        self._send(self.mav.mav.mission_ack_send, self.target_system, self.target_component,
-                                   mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
-                        raise MissionUploadError(f"mission upload timed out after {len(sent)} of {n} items")
-                    if not sent:
-                        self._send(self.mav.mav.mission_count_send, self.target_system, self.target_component, n, 0)
-                    continue
-                if getattr(msg, "mission_type", 0) != 0:
-                    continue
-                silent = 0
-                if msg.get_type() == "MISSION_ACK":
-                    if msg.type == mavlink.MAV_MISSION_ACCEPTED and len(sent) == n:
-                        break
-                    if msg.type == mavlink.MAV_MISSION_ACCEPTED:
-                        continue  # an ack of an earlier transfer
-                    where = f" at item {max(sent)}" if sent else ""
-                    raise MissionUploadError(
-                        f"the vehicle refused the mission{where}: {_enum_name('MAV_MISSION_RESULT', msg.type)}"
-                        + (f" ({self._latest_text()})" if self._latest_text() else ""))
-                seq = int(msg.seq)
-                if not 0 <= seq < n:
-                    continue
-                it = items[seq]
-                self._send(self.mav.mav.mission_item_int_send, self.target_system, self.target_component, seq,
-                           it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
-                           it.param4, int(it.x), int(it.y), float(it.z), 0)
-                sent.add(seq)
+            result = self.upload_plan(mission, timeout_wall, retries)
+            for problem in result.refused:
+                warnings.warn(problem, PlanWarning, stacklevel=2)
+            return result.mission_items
+        items = mission.items if isinstance(mission, Mission) else tuple(mission)
+        n = self.upload_items(items, 0, timeout_wall, retries)
         with self._cond:
             self._reached.clear()
             self._timeline = [e for e in self._timeline if e[1] != "current"]
@@ -742,6 +825,146 @@ class GroundStation:
             self._mission_seq = None
             self._mission_total = n
         return n
+
+    def upload_plan(self, path: str | Path, timeout_wall: float = 1.5, retries: int = 5) -> "PlanUpload":
+        """Upload a QGC .plan (mission, then geofence and rally points) or a WPL file; returns what went up.
+
+        A refused fence or rally list (MISSION_ACK error, e.g. a vehicle without geofence support)
+        is reported in ``PlanUpload.refused`` and the rest goes on; a refused mission raises
+        MissionUploadError. ValueError for a bad file.
+        """
+        from quadsim.planfile import MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, fence_items, load_plan_or_wpl, rally_items
+
+        mission, fence, rally = load_plan_or_wpl(path)
+        n = self.upload_mission(mission, timeout_wall, retries)
+        sent: dict[str, int] = {}
+        refused: list[str] = []
+        for what, items, mtype in (("geofence", fence_items(fence), MISSION_TYPE_FENCE),
+                                   ("rally points", rally_items(rally), MISSION_TYPE_RALLY)):
+            if not items:
+                continue
+            try:
+                sent[what] = self.upload_items(items, mtype, timeout_wall, retries)
+            except MissionUploadError as exc:
+                if exc.result is None:
+                    raise
+                refused.append(f"{path}: the vehicle refused the {what} ({len(items)} items), flying the mission "
+                               f"without them: {exc}")
+        return PlanUpload(n, sent.get("geofence", 0), sent.get("rally points", 0), tuple(refused))
+
+    def upload_items(self, items: Sequence[Any], mission_type: int = 0, timeout_wall: float = 1.5,
+                     retries: int = 5) -> int:
+        """Upload a list of ``mission_type`` (0 mission, 1 fence, 2 rally) with the mission protocol; returns the count.
+
+        MissionUploadError (with the MAV_MISSION_RESULT in ``.result``) when the vehicle refuses,
+        with ``.result`` None when it stops answering.
+        """
+        items = tuple(items)
+        n = len(items)
+        kind = {0: "mission", 1: "geofence", 2: "rally point list"}.get(mission_type, f"mission type {mission_type}")
+        sent: set[int] = set()
+        silent = 0
+        with self._subscription("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK") as q:
+            self._send(self.mav.mav.mission_count_send, self.target_system, self.target_component, n, mission_type)
+            while True:
+                try:
+                    msg = q.get(timeout=timeout_wall)
+                except queue.Empty:
+                    silent += 1
+                    self._check_alive()
+                    if silent > retries:
+                        self._send(self.mav.mav.mission_ack_send, self.target_system, self.target_component,
+                                   mavlink.MAV_MISSION_OPERATION_CANCELLED, mission_type)
+                        raise MissionUploadError(f"{kind} upload timed out after {len(sent)} of {n} items")
+                    if not sent:
+                        self._send(self.mav.mav.mission_count_send, self.target_system, self.target_component, n,
+                                   mission_type)
+                    continue
+                if getattr(msg, "mission_type", 0) != mission_type:
+                    continue
+                silent = 0
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type == mavlink.MAV_MISSION_ACCEPTED and len(sent) == n:
+                        return n
+                    if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                        continue  # an ack of an earlier transfer
+                    where = f" at item {max(sent)}" if sent else ""
+                    raise MissionUploadError(
+                        f"the vehicle refused the {kind}{where}: {_enum_name('MAV_MISSION_RESULT', msg.type)}"
+                        + (f" ({self._latest_text()})" if self._latest_text() else ""), int(msg.type))
+                seq = int(msg.seq)
+                if not 0 <= seq < n:
+                    continue
+                it = items[seq]
+                self._send(self.mav.mav.mission_item_int_send, self.target_system, self.target_component, seq,
+                           it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2, it.param3,
+                           it.param4, int(it.x), int(it.y), float(it.z), mission_type)
+                sent.add(seq)
+
+    def download_items(self, mission_type: int = 0, timeout_wall: float = 1.5, retries: int = 5) -> tuple[MissionItem, ...]:
+        """Download the vehicle's list of ``mission_type`` (0 mission, 1 fence, 2 rally); returns its items.
+
+        MISSION_REQUEST_LIST, MISSION_COUNT, then MISSION_REQUEST_INT for each item (re-sent after
+        ``timeout_wall`` of silence, ``retries`` times), and a final MISSION_ACK. MissionDownloadError
+        when the vehicle refuses (a MISSION_ACK error instead of a count) or stops answering.
+        """
+        kind = {0: "mission", 1: "geofence", 2: "rally points"}.get(mission_type, f"mission type {mission_type}")
+        ts, tc = self.target_system, self.target_component
+
+        def exchange(send: Callable[[], None], want: Callable[[Any], bool], what: str) -> Any:
+            for _ in range(retries + 1):
+                send()
+                end = time.monotonic() + timeout_wall
+                while (left := end - time.monotonic()) > 0:
+                    try:
+                        msg = q.get(timeout=left)
+                    except queue.Empty:
+                        break
+                    if getattr(msg, "mission_type", 0) != mission_type:
+                        continue
+                    if msg.get_type() == "MISSION_ACK" and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                        raise MissionDownloadError(
+                            f"the vehicle refused the {kind} download: {_enum_name('MAV_MISSION_RESULT', msg.type)}"
+                            + (f" ({self._latest_text()})" if self._latest_text() else ""))
+                    if want(msg):
+                        return msg
+                self._check_alive()
+            raise MissionDownloadError(f"{kind} download: no {what} from the vehicle")
+
+        with self._subscription("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK") as q:
+            count = exchange(lambda: self._send(self.mav.mav.mission_request_list_send, ts, tc, mission_type),
+                             lambda m: m.get_type() == "MISSION_COUNT", "MISSION_COUNT")
+            items = []
+            for seq in range(int(count.count)):
+                msg = exchange(lambda: self._send(self.mav.mav.mission_request_int_send, ts, tc, seq, mission_type),
+                               lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq,
+                               f"MISSION_ITEM_INT {seq}")
+                items.append(item_from_int_message(msg))
+            self._send(self.mav.mav.mission_ack_send, ts, tc, mavlink.MAV_MISSION_ACCEPTED, mission_type)
+        return tuple(items)
+
+    def download_plan(self, timeout_wall: float = 1.5, retries: int = 5) -> "PlanDownload":
+        """What the vehicle holds: its mission and, when it has them, its geofence and rally points.
+
+        A vehicle that refuses the fence or rally download (no support) gives empty ones and a
+        note in ``PlanDownload.notes``; a refused mission download raises MissionDownloadError.
+        """
+        from quadsim.planfile import MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, Geofence, fence_from_items, rally_from_items
+
+        mission = Mission(self.download_items(0, timeout_wall, retries))
+        notes: list[str] = []
+        fence, rally = Geofence(), ()
+        try:
+            fence = fence_from_items(self.download_items(MISSION_TYPE_FENCE, timeout_wall, retries))
+        except (MissionDownloadError, ValueError) as exc:
+            notes.append(f"geofence not saved: {exc}")
+        try:
+            rally = rally_from_items(self.download_items(MISSION_TYPE_RALLY, timeout_wall, retries))
+        except (MissionDownloadError, ValueError) as exc:
+            notes.append(f"rally points not saved: {exc}")
+        home = self.home
+        return PlanDownload(mission, fence, tuple(rally), None if home is None else (home.lat, home.lon, home.alt),
+                            tuple(notes))
 
     def start_mission(self, timeout_sim: float = 5.0) -> None:
         """Start the uploaded mission the PX4 way: mode MISSION, then arm (arming on the ground starts it).

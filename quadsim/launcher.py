@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO, Callable, Sequence
 
 from quadcore.wire.ports import API_BASE_PORT, GCS_PORT
+from quadsim import warmup
 from quadsim.gcs import GcsError, GroundStation
 from quadcore.frames import DEFAULT_HOME, GeoOrigin, parse_home
 from quadcore.wire.ports import SITL_BASE_PORT
@@ -38,6 +39,10 @@ except ImportError:  # pragma: no cover - Windows: no cross-process reservation
 
 MAX_INSTANCE = 254
 """System id N + 1 must fit MAVLink's 1..255."""
+
+
+def _to_stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 class VehicleStartError(RuntimeError):
@@ -52,8 +57,6 @@ def instance_ports(instance: int) -> tuple[int, int]:
 def _check_instance(instance: int) -> None:
     if isinstance(instance, bool) or not isinstance(instance, int) or not 0 <= instance <= MAX_INSTANCE:
         raise ValueError(f"instance must be an integer in 0..{MAX_INSTANCE}, got {instance!r}")
-    if API_BASE_PORT + instance == GCS_PORT:
-        raise ValueError(f"instance {instance} would use the ground-station port {GCS_PORT} as its API port")
 
 
 def _udp_port_free(port: int) -> bool:
@@ -66,11 +69,18 @@ def _udp_port_free(port: int) -> bool:
 
 
 def instance_is_free(instance: int) -> bool:
-    """True if nobody has bound the instance's simulator or API port on 127.0.0.1 (UDP)."""
-    return all(_udp_port_free(p) for p in instance_ports(instance))
+    """True if nobody has bound the instance's simulator or API port on 127.0.0.1 (UDP).
+
+    Instance 10's API port is the ground-station port 14550, which QGroundControl or MAVProxy
+    legitimately listen on, so only its simulator port is checked (the autopilot sends to 14550
+    once: quad-autopilot drops the duplicate link).
+    """
+    sitl, api = instance_ports(instance)
+    return _udp_port_free(sitl) and (api == GCS_PORT or _udp_port_free(api))
 
 
 def _candidates(start: int) -> list[int]:
+    # Picked automatically, instance 10 (API port = 14550) is skipped: its API link would be the GCS link.
     ids = [i for i in range(MAX_INSTANCE + 1) if API_BASE_PORT + i != GCS_PORT]
     k = next((j for j, i in enumerate(ids) if i >= start), 0)
     return ids[k:] + ids[:k]
@@ -89,28 +99,52 @@ def free_instance(start: int | None = None) -> int:
     raise RuntimeError("no free simulator instance: UDP ports 4560-4814 / 14540-14794 are all in use")
 
 
+def lock_path(instance: int) -> Path:
+    """The lock file that reserves ``instance`` while a quad-sim process uses it."""
+    return Path(tempfile.gettempdir()) / f"quadsim-instance-{instance}.lock"
+
+
 class _InstanceLock:
-    """An exclusive, non-blocking lock on ``quadsim-instance-N.lock`` in the temp folder."""
+    """An exclusive, non-blocking lock on ``quadsim-instance-N.lock`` in the temp folder.
+
+    The file exists only while the instance is reserved: ``release`` deletes it (still holding the
+    lock, so nobody can take the lock in between). A process that opened the file just before it was
+    deleted would lock a file nobody else can see, so ``acquire`` checks after locking that the path
+    still names the file it locked, and otherwise tries again on the new one. A killed process
+    leaves its file behind, unlocked: the next user of that instance locks it and deletes it.
+    """
 
     def __init__(self, instance: int) -> None:
         self.instance = instance
+        self.path = lock_path(instance)
         self._file: IO[bytes] | None = None
 
     def acquire(self) -> bool:
         if fcntl is None:
             return True
-        path = Path(tempfile.gettempdir()) / f"quadsim-instance-{self.instance}.lock"
-        f = open(path, "ab")
-        try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            return False
-        self._file = f
-        return True
+        for _ in range(10):
+            f = open(self.path, "ab")
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                return False
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(f.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._file = f
+                return True
+            f.close()  # the holder released and deleted it meanwhile: lock the current file
+        return False
 
     def release(self) -> None:
         if self._file is not None:
+            try:
+                os.unlink(self.path)  # before closing: while we hold the lock, nobody else uses the file
+            except OSError:
+                pass
             self._file.close()  # closing drops the flock
             self._file = None
 
@@ -138,6 +172,26 @@ def _reserve(instance: int | None) -> _InstanceLock:
     raise VehicleStartError("no free simulator instance (all reserved by other quad-sim processes)")
 
 
+def group_homes(home: str | None, count: int, spacing_m: float) -> list[str]:
+    """The ``--home`` of each of ``count`` vehicles started together: vehicle k is k * spacing_m north.
+
+    PX4's multi-vehicle SITL script (gazebo-classic sitl_multiple_run.sh) spawns instance N at
+    y = 3 N m, ArduPilot's sim_vehicle.py --count puts its instances on a line with
+    --auto-offset-line; here the line is northward from ``home`` (default DEFAULT_HOME) at the same
+    altitude and heading, so the vehicles never start inside each other.
+    """
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    if not (spacing_m >= 0.0 and spacing_m < 1e5):
+        raise ValueError(f"spacing must be 0..100000 m, got {spacing_m!r}")
+    origin, heading = (DEFAULT_HOME, 0.0) if home is None else parse_home(home)
+    homes = []
+    for k in range(count):
+        lat, lon, _ = origin.to_geodetic((k * spacing_m, 0.0, 0.0))
+        homes.append(f"{lat:.8f},{lon:.8f},{origin.alt:g},{heading:g}")
+    return homes
+
+
 def _tail(path: Path, lines: int = 15) -> str:
     try:
         with open(path, "r", encoding="utf-8", errors="replace") as f:
@@ -160,6 +214,10 @@ class VehicleProcesses:
     ``sim_log``: the simulator's ground-truth log (``--log``). ``tlog``: the ground station's
     telemetry log. ``on_statustext``: called with the vehicle's STATUSTEXTs. ``pin_cpu``: run both
     processes on one CPU core (chosen by instance), which makes the lockstep hand-off much cheaper.
+    ``autopilot``: "px4" or "generic" (quad-autopilot --autopilot). ``wipe``: start from default
+    parameters and no mission (quad-autopilot --wipe; sim_vehicle.py -w), clearing ``state_dir``.
+    ``announce``: where a notice goes when the start will compile the kernels (default stderr;
+    None: silent).
     """
 
     def __init__(
@@ -181,6 +239,8 @@ class VehicleProcesses:
         stop_timeout: float = 5.0,
         on_statustext: Callable[[float, int, str], None] | None = None,
         pin_cpu: bool = True,
+        wipe: bool = False,
+        announce: Callable[[str], None] | None = _to_stderr,
     ) -> None:
         if not speedup >= 0:
             raise ValueError(f"speedup must be >= 0, got {speedup!r}")
@@ -211,6 +271,8 @@ class VehicleProcesses:
         self.stop_timeout = stop_timeout
         self._on_statustext = on_statustext
         self.pin_cpu = pin_cpu
+        self.wipe = wipe
+        self._announce = announce
         self._lock: _InstanceLock | None = None
         self._procs: dict[str, subprocess.Popen] = {}
         self._temp_dirs: list[Path] = []
@@ -260,9 +322,16 @@ class VehicleProcesses:
                 min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
                 on_statustext=self._on_statustext,
             )
+            cold = not warmup.cache_is_warm()
+            if cold and self._announce is not None:
+                self._announce(warmup.cold_start_notice())
             self._spawn("sitl", self._sitl_args())
             self._spawn("autopilot", self._autopilot_args(self.gcs.port))
             self.gcs.wait_heartbeat(self.ready_timeout)
+            if cold:
+                # Both processes have compiled their start-up kernels; the flight's few remaining
+                # ones compile in a few seconds at the first take-off.
+                warmup.mark_warm()
             # The autopilot owns the SIM_* parameters and sends them all to the simulator when the
             # link comes up, SIM_SPEEDUP included, which would replace the simulator's --speedup.
             self.gcs.set_param("SIM_SPEEDUP", self.speedup)
@@ -297,6 +366,8 @@ class VehicleProcesses:
             args += ["--out", conn]
         if self.autopilot != "px4":
             args += ["--autopilot", self.autopilot]
+        if self.wipe:
+            args.append("--wipe")
         return args
 
     def _spawn(self, name: str, args: list[str]) -> None:

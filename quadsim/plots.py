@@ -42,6 +42,29 @@ def rotor_speeds(path: Path, t: np.ndarray, w: np.ndarray, title: str) -> Path:
     return _save(fig, path)
 
 
+_METRE_PREFIXES = ((1e-3, 1e3, "mm"), (1e-6, 1e6, "\u00b5m"), (0.0, 1e9, "nm"))
+"""(smallest peak, factor, unit) for position panels whose peak is below 1 cm."""
+
+
+def scaled_unit(peak: float, unit: str) -> tuple[float, str]:
+    """The factor to multiply a panel's values by, and the unit to write in its label.
+
+    A panel whose values stay far below its unit (y of Fig. 16 reaches 1.8e-7 m) would otherwise
+    show matplotlib's detached "1e-7" offset text, easy to miss, so the scale goes into the label:
+    metres get an SI prefix (peak below 1 cm: mm, um or nm, so the ticks read 1 to 999), any other
+    unit a written factor (``"deg, x1e-6"``). A peak of 0.01 or more, or 0, keeps the unit.
+    """
+    peak = abs(float(peak))
+    if not np.isfinite(peak) or peak == 0.0 or peak >= 1e-2:
+        return 1.0, unit
+    if unit == "m":
+        for smallest, factor, name in _METRE_PREFIXES:
+            if peak >= smallest:
+                return factor, name
+    exponent = int(np.floor(np.log10(peak)))
+    return 10.0**-exponent, f"{unit}, x1e{exponent}"
+
+
 def _three_panels(
     path: Path,
     t: np.ndarray,
@@ -55,12 +78,17 @@ def _three_panels(
     fig = Figure(figsize=(8, 7), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     for i, ax in enumerate(axes):
-        ax.plot(t, values[:, i], color=_AXIS_COLOURS[i], lw=1.2, label="simulated")
+        peak = np.max(np.abs(values[:, i])) if len(values) else 0.0
+        if planned is not None and len(planned):
+            peak = max(peak, float(np.max(np.abs(planned[:, i]))))
+        factor, shown = scaled_unit(peak, unit)
+        ax.plot(t, values[:, i] * factor, color=_AXIS_COLOURS[i], lw=1.2, label="simulated")
         if planned is not None:
             tp = t if planned_t is None else planned_t
-            ax.plot(tp, planned[:, i], "k--", lw=1.0, label="planned")
+            ax.plot(tp, planned[:, i] * factor, "k--", lw=1.0, label="planned")
             ax.legend(loc="best", fontsize=8)
-        ax.set_ylabel(f"{labels[i]} ({unit})")
+        ax.set_ylabel(f"{labels[i]} ({shown})")
+        ax.ticklabel_format(axis="y", style="plain", useOffset=False)  # the scale is in the label
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)

@@ -2,17 +2,40 @@
 
 Installed with the package (entry point ``pytest11: quadsim = "quadsim.pytest_plugin"``). The
 fixture starts the simulator and the autopilot on a free instance at a high speed-up, connects a
-ground station to the autopilot over MAVLink and gives you that ground station
-(``quadsim.gcs.GroundStation``): ``.mav`` (the pymavlink connection), ``upload_mission(path or
-items)``, ``set_param(name, value)``, ``get_param(name)``, ``arm()``, ``set_mode(name)``,
-``start_mission()``, ``takeoff(alt)``, ``land()``, ``wait_item_reached(seq, timeout_sim)``,
-``wait_mission_complete(timeout_sim)``, ``wait_landed()``, ``run_for(sim_seconds)``,
-``inject(name, value)`` (a SIM_* disturbance), ``track`` (every LOCAL_POSITION_NED as (t, n, e, d)),
-``position_ned()``, ``sim_time()``, ``statustexts``. Every time-out is in SIMULATED seconds,
-measured on the vehicle's telemetry time stamps, so a test means the same at any speed-up
-(a wall-clock cap stops a dead vehicle from hanging the test). Both processes are stopped after
-the test, also when it fails; their logs and the telemetry log ``flight.tlog`` are in the test's
-``tmp_path``.
+ground station to the autopilot over MAVLink 2 and gives you that ground station
+(``quadsim.gcs.GroundStation``). Loading the plugin imports nothing but pytest: pymavlink, numpy
+and the simulator are imported when a test first uses the fixture, so a ``conftest.py`` that sets
+``MAVLINK20=1`` or ``MAVLINK_DIALECT`` still decides which dialect ``pymavlink.mavutil`` picks.
+
+What the fixture's helpers do and return (every ``timeout_sim`` is in SIMULATED seconds,
+measured on the vehicle's telemetry time stamps, so a test means the same at any speed-up; a
+wall-clock cap stops a dead vehicle from hanging the test):
+
+- ``upload_mission(mission)`` -> int, the number of items uploaded. ``mission``: a QGC WPL 110
+  file, a QGC ``.plan`` file (its geofence and rally points go up too; a vehicle that refuses
+  them gives a ``quadsim.gcs.PlanWarning`` and the mission flies without them), a
+  ``autopilot.mission.Mission`` or a list of ``MissionItem``. Raises MissionUploadError if refused.
+- ``upload_plan(path)`` -> ``PlanUpload`` (mission/fence/rally counts and what was refused).
+- ``download_plan()`` -> ``PlanDownload`` (mission, fence, rally points, home) of what the vehicle holds.
+- ``start_mission()`` -> None. Switches to Mission mode and ARMS (arming on the ground in Mission
+  mode starts the mission with a take-off, as PX4 does); returns once the mission is active.
+- ``takeoff(alt)`` -> float, the sim time when ``alt`` m above home is reached (arms if needed).
+- ``arm()``, ``disarm()``, ``land()``, ``set_mode(name)`` (HOLD, MISSION, RETURN, LAND, TAKEOFF,
+  OFFBOARD) -> None; raise CommandError when the vehicle refuses.
+- ``wait_item_reached(seq, timeout_sim)``, ``wait_mission_complete(timeout_sim)``,
+  ``wait_landed(timeout_sim)``, ``run_for(sim_seconds)`` -> float, the sim time (s) it happened;
+  VehicleTimeout when it does not.
+- ``set_param(name, value)`` -> float, the value the vehicle applied; ``get_param(name)`` ->
+  float; ``inject(name, value)`` -> float, for SIM_* disturbances. ParamError if unknown/refused.
+- ``position_ned()`` -> numpy array (north, east, down) m; ``sim_time()`` -> float s;
+  ``track`` -> list of (t, north, east, down) for every LOCAL_POSITION_NED; ``statustexts`` ->
+  list of (t, severity, text), long messages already reassembled from their chunks;
+  ``reached`` -> list of (seq, t); ``armed``, ``mode``, ``home``; ``.mav``: the pymavlink connection.
+
+Both processes are stopped after the test, also when it fails; their logs and the telemetry log
+``flight.tlog`` are in the test's ``tmp_path``. The shipped mission files are found with
+``quadsim.shipped_mission("square.txt")`` (or ``quadsim.missions_dir()``), also from a test
+outside the repository.
 
 Options per test: ``@pytest.mark.vehicle(speedup=50, scenario=None, seed=0, home=None, params=None)``
 (``params``: vehicle parameters set before the test starts).
@@ -39,12 +62,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Mapping
+from typing import TYPE_CHECKING, Iterator, Mapping
 
 import pytest
 
-from quadsim.gcs import GroundStation
-from quadsim.launcher import VehicleProcesses
+if TYPE_CHECKING:  # imported by the fixture when used: loading the plugin must not import pymavlink
+    from quadsim.gcs import GroundStation
 
 MARKER = "vehicle"
 
@@ -88,7 +111,12 @@ def _options(request: pytest.FixtureRequest) -> VehicleOptions:
 
 @pytest.fixture
 def vehicle(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[GroundStation]:
-    """A simulated vehicle on the ground at home, ready to arm, and a ground station connected to it."""
+    """A simulated vehicle on the ground at home, ready to arm, and a ground station connected to it.
+
+    Yields a ``quadsim.gcs.GroundStation`` (see this module's docstring for its helpers).
+    """
+    from quadsim.launcher import VehicleProcesses
+
     opts = _options(request)
     procs = VehicleProcesses(
         None, opts.speedup, home=opts.home, seed=opts.seed, scenario=opts.scenario, default_links=False,

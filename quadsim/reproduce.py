@@ -394,10 +394,13 @@ def section3(progress: bool = True) -> SectionResult:
         ],
     }
     title = "Section 3: open-loop steps"
+    experiment = "Section 3: open-loop rotor steps (ascend, roll, pitch, yaw)"
     figures = {
-        "fig02_control_inputs.png": partial(plots.rotor_speeds, t=trace.t, w=trace.w, title="Fig. 2: control inputs"),
-        "fig03_positions.png": partial(plots.positions, t=trace.t, xi=trace.xi, title="Fig. 3: positions"),
-        "fig04_angles.png": partial(plots.angles, t=trace.t, eta=trace.eta, title="Fig. 4: angles"),
+        "fig02_control_inputs.png": partial(plots.rotor_speeds, t=trace.t, w=trace.w,
+                                            title=f"Fig. 2 - {experiment}: control inputs"),
+        "fig03_positions.png": partial(plots.positions, t=trace.t, xi=trace.xi,
+                                       title=f"Fig. 3 - {experiment}: positions"),
+        "fig04_angles.png": partial(plots.angles, t=trace.t, eta=trace.eta, title=f"Fig. 4 - {experiment}: angles"),
     }
     return SectionResult(S, title, rows, record, figures)
 
@@ -584,10 +587,12 @@ def section4(progress: bool = True) -> SectionResult:
         "allocation_saturated_steps": alloc.saturated_steps,
         "errata_e7_final_xi_m": {**e7, "corrected_vs_model_max_diff_m": e7_agree},
     }
+    experiment = "Section 4: PD stabilisation from a disturbed attitude"
     figures = {
-        "fig05_control_inputs.png": partial(plots.rotor_speeds, t=tr.t, w=tr.w, title="Fig. 5: control inputs (PD)"),
-        "fig06_positions.png": partial(plots.positions, t=tr.t, xi=tr.xi, title="Fig. 6: positions (PD)"),
-        "fig07_angles.png": partial(plots.angles, t=tr.t, eta=tr.eta, title="Fig. 7: angles (PD)"),
+        "fig05_control_inputs.png": partial(plots.rotor_speeds, t=tr.t, w=tr.w,
+                                            title=f"Fig. 5 - {experiment}: control inputs"),
+        "fig06_positions.png": partial(plots.positions, t=tr.t, xi=tr.xi, title=f"Fig. 6 - {experiment}: positions"),
+        "fig07_angles.png": partial(plots.angles, t=tr.t, eta=tr.eta, title=f"Fig. 7 - {experiment}: angles"),
     }
     return SectionResult(S, "Section 4: PD stabilisation", rows, record, figures)
 
@@ -719,17 +724,18 @@ def section51(progress: bool = True) -> SectionResult:
     pt = plan.t[::RECORD_EVERY]
     planned_xyz = _as_xyz(plan.pos[::RECORD_EVERY])
     planned_eta = ff.eta[::RECORD_EVERY]
+    experiment = "Section 5.1: jounce trajectory flown open loop (inverse dynamics)"
     figures = {
         "fig10_planned_x.png": partial(
             plots.planned_derivatives, t=pt, snap=plan.snap[::RECORD_EVERY], jerk=plan.jerk[::RECORD_EVERY],
             acc=plan.acc[::RECORD_EVERY], vel=plan.vel[::RECORD_EVERY], pos=plan.pos[::RECORD_EVERY],
-            title="Fig. 10: planned x and its derivatives (a = 1, b = 0.5, c = 2)"),
+            title="Fig. 10 - Section 5.1: planned x from the jounce of Eq. 28 (a = 1, b = 0.5, c = 2)"),
         "fig11_control_inputs.png": partial(plots.rotor_speeds, t=tr.t, w=tr.w,
-                                            title="Fig. 11: control inputs (inverse dynamics)"),
+                                            title=f"Fig. 11 - {experiment}: control inputs"),
         "fig12_positions.png": partial(plots.positions, t=tr.t, xi=tr.xi, planned=planned_xyz, planned_t=pt,
-                                       title="Fig. 12: positions (open loop) vs planned"),
+                                       title=f"Fig. 12 - {experiment}: positions vs planned"),
         "fig13_angles.png": partial(plots.angles, t=tr.t, eta=tr.eta, planned=planned_eta, planned_t=pt,
-                                    title="Fig. 13: angles (open loop) vs Eq. 26"),
+                                    title=f"Fig. 13 - {experiment}: angles vs Eq. 26"),
     }
     return SectionResult(S, "Section 5.1: heuristic trajectory, open loop", rows, record, figures)
 
@@ -894,12 +900,13 @@ def section52(progress: bool = True) -> SectionResult:
         "acceleration_feedback": "model xi_ddot at the current state (produced by the previous command)",
     }
     pt = tr.t
+    experiment = "Section 5.2: integrated PD tracking the jounce trajectory"
     figures = {
         "fig15_control_inputs.png": partial(plots.rotor_speeds, t=tr.t, w=tr.w,
-                                            title="Fig. 15: control inputs (integrated PD)"),
+                                            title=f"Fig. 15 - {experiment}: control inputs"),
         "fig16_positions.png": partial(plots.positions, t=tr.t, xi=tr.xi, planned=plan_pos, planned_t=pt,
-                                       title="Fig. 16: positions (integrated PD) vs planned"),
-        "fig17_angles.png": partial(plots.angles, t=tr.t, eta=tr.eta, title="Fig. 17: angles (integrated PD)"),
+                                       title=f"Fig. 16 - {experiment}: positions vs planned"),
+        "fig17_angles.png": partial(plots.angles, t=tr.t, eta=tr.eta, title=f"Fig. 17 - {experiment}: angles"),
     }
     return SectionResult(S, "Section 5.2: integrated PD controller", rows, record, figures)
 
@@ -1047,11 +1054,12 @@ def section14(seed: int = DEFAULT_SEED, progress: bool = True) -> SectionResult:
     }
     planned = [leg.sample(leg.t0 + np.linspace(0.0, leg.duration, 200))[0][:, :2] for leg in pilot.legs]
     switch = np.array(pilot.switch_points).reshape(-1, 2)
+    experiment = "Section 5.1: checkpoint flight with re-planned legs"
     figures = {
         "fig14_checkpoints.png": partial(
             plots.checkpoint_flight, checkpoints=cps[:, :2], flown=tr.xi[:, :2], planned_legs=planned,
             switch_points=switch, radius=ACCEPT_RADIUS,
-            title=f"Fig. 14: checkpoint flight with random forces (seed {seed})"),
+            title=f"Fig. 14 - {experiment}: random forces, seed {seed}"),
     }
     return SectionResult(S, "Fig. 14: checkpoint flight with disturbances", rows, record, figures)
 

@@ -8,7 +8,11 @@ is the same at any speed-up. The wall clock is used only to pace (``speedup``)
 and to re-send the state while the autopilot is silent.
 
 One ``SimServer`` owns the UDP socket, the ``QuadModel``, the ``Environment``
-(SIM_* parameters, disturbances) and the optional ``ScenarioRunner``.
+(SIM_* parameters, disturbances), the sensors and the optional ``ScenarioRunner``. Each period
+it fills the TRUTH vector (``quadcore.wire.sim_layout``) from the model, samples the sensors
+from it, and sends one datagram (HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED,
+HIL_GPS when the receiver has a fix to give; ``quadcore.wire.simlink``). MAV_CMD_INJECT_FAILURE
+in a COMMAND_LONG from the autopilot fails a sensor or a motor; it is answered by COMMAND_ACK.
 """
 
 from __future__ import annotations
@@ -25,7 +29,10 @@ from typing import TextIO
 import numpy as np
 from numba import njit
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from quadcore.model import dynamics as dyn
+from quadcore.wire import sim_layout as L
 from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
 from quadcore.model.equations import euler_from_rotation, rotation_matrix, w_eta
 from quadcore.frames import DEFAULT_HOME, GeoOrigin
@@ -33,6 +40,7 @@ from quadcore.wire.simlink import (
     SITL_BASE_PORT,
     SITL_COMPONENT_ID,
     ActuatorControls,
+    CommandLong,
     LinkDecoder,
     LinkEncoder,
     ParamRequestList,
@@ -42,6 +50,7 @@ from quadcore.wire.simlink import (
 from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
+from quadcore.wire.simlink import _geodetic, geodetic_constants
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 """HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle: the environment clock starts on the first one."""
@@ -54,12 +63,7 @@ PACING_SLACK_S = 0.25
 """A paced run more than this far behind its wall-clock schedule starts a new schedule instead of catching up."""
 
 _FORMULATION_CODE = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
-
-# Layout of the observation vector filled by _observe: the 15 floats LinkEncoder.state takes, in
-# MAVLink frames, then the paper's Euler angles (for the ground-truth log).
-OBS_LINK = 15
-OBS_ETA = 15
-OBS_SIZE = 18
+MOTOR_COUNT = 4
 
 
 @njit(cache=True, error_model="numpy")
@@ -72,12 +76,15 @@ def _wrap_pi(a):
 
 
 @njit(cache=True, error_model="numpy")
-def _observe(x, xdot, form, g, out, R):
-    """What the link reports about state x (derivative xdot): fills out (OBS_* layout) and R.
+def _observe(x, xdot, form, g, truth, eta, R):
+    """The truth about state x (derivative xdot): fills truth (TRUTH_* layout), eta (the model's
+    Euler angles, for the ground-truth log) and R (body -> model frame).
 
     Frames per docs/conventions.md: NED = (x, -y, -z) of the model frame, FRD = (x, -y, -z) of the
-    body axes, (roll, pitch, yaw) = (phi, -theta, -psi). The accelerometer reads the specific
-    force R^T (xi_ddot + g e_z), body axes: (0, 0, g) at rest, (0, 0, -g) in FRD.
+    body axes, (roll, pitch, yaw) = (phi, -theta, -psi). The specific force is R^T (xi_ddot + g e_z)
+    in body axes: (0, 0, g) at rest, (0, 0, -g) in FRD, what an ideal accelerometer reads.
+    The NED/FRD quaternion of a model-frame quaternion (w, x, y, z) is (w, x, -y, -z): the frame
+    change is a half turn about x on both sides, R_ned = T R T with T = diag(1, -1, -1).
     """
     if form == 0:
         qw, qx, qy, qz = x[dyn.QQ], x[dyn.QQ + 1], x[dyn.QQ + 2], x[dyn.QQ + 3]
@@ -92,6 +99,8 @@ def _observe(x, xdot, form, g, out, R):
         R[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
         phi, theta, psi = euler_from_rotation(R)
         p, q, r = x[dyn.QNU], x[dyn.QNU + 1], x[dyn.QNU + 2]
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        truth[0], truth[1], truth[2], truth[3] = qw / norm, qx / norm, -qy / norm, -qz / norm
     else:
         phi, theta, psi = x[dyn.EETA], x[dyn.EETA + 1], x[dyn.EETA + 2]
         R[:, :] = rotation_matrix(phi, theta, psi)  # Eq. 3
@@ -100,25 +109,106 @@ def _observe(x, xdot, form, g, out, R):
         else:
             nu = w_eta(phi, theta) @ x[dyn.ERATE : dyn.ERATE + 3]  # Eq. 4: the state holds eta_dot
             p, q, r = nu[0], nu[1], nu[2]
+        # ZYX (yaw, pitch, roll) quaternion of the NED Euler angles (phi, -theta, -psi).
+        cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+        cp, sp = math.cos(-0.5 * theta), math.sin(-0.5 * theta)
+        cy, sy = math.cos(-0.5 * psi), math.sin(-0.5 * psi)
+        truth[0] = cr * cp * cy + sr * sp * sy
+        truth[1] = sr * cp * cy - cr * sp * sy
+        truth[2] = cr * sp * cy + sr * cp * sy
+        truth[3] = cr * cp * sy - sr * sp * cy
     a0, a1, a2 = xdot[3], xdot[4], xdot[5] + g
-    out[0] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
-    out[1] = -(R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2)
-    out[2] = -(R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2)
-    out[3] = p
-    out[4] = -q
-    out[5] = -r
-    out[6] = phi
-    out[7] = -theta
-    out[8] = _wrap_pi(-psi)
-    out[9] = x[0]
-    out[10] = -x[1]
-    out[11] = -x[2]
-    out[12] = x[3]
-    out[13] = -x[4]
-    out[14] = -x[5]
-    out[15] = phi
-    out[16] = theta
-    out[17] = psi
+    truth[L.TRUTH_RATE] = p
+    truth[L.TRUTH_RATE + 1] = -q
+    truth[L.TRUTH_RATE + 2] = -r
+    truth[L.TRUTH_EULER] = phi
+    truth[L.TRUTH_EULER + 1] = -theta
+    truth[L.TRUTH_EULER + 2] = _wrap_pi(-psi)
+    truth[L.TRUTH_POS] = x[0]
+    truth[L.TRUTH_POS + 1] = -x[1]
+    truth[L.TRUTH_POS + 2] = -x[2]
+    truth[L.TRUTH_VEL] = x[3]
+    truth[L.TRUTH_VEL + 1] = -x[4]
+    truth[L.TRUTH_VEL + 2] = -x[5]
+    truth[L.TRUTH_ACC] = xdot[3]
+    truth[L.TRUTH_ACC + 1] = -xdot[4]
+    truth[L.TRUTH_ACC + 2] = -xdot[5]
+    truth[L.TRUTH_SF] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
+    truth[L.TRUTH_SF + 1] = -(R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2)
+    truth[L.TRUTH_SF + 2] = -(R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2)
+    eta[0] = phi
+    eta[1] = theta
+    eta[2] = psi
+
+
+# ---------------------------------------------------------------- exact sensors (until sitl.sensors lands)
+
+_EXACT_MAG_NED = (0.2297, 0.0509, -0.5290)
+"""Earth's field used by the exact stand-in, gauss NED: roughly the WMM field at the default home (CMAC)."""
+_GPS_PERIOD_US = 200_000
+"""The exact stand-in's GPS rate: 5 Hz, a fix in every period whose time is a multiple of this."""
+
+
+@njit(cache=True, error_model="numpy")
+def _exact_sample(truth, home_alt, geo, mag_ned, sensors, gps):
+    """Ideal sensors of the truth: accelerometer = specific force, gyroscope = body rates, the field
+    in the body axes, ISA pressure and temperature at the altitude; the GPS vector of the position."""
+    for i in range(3):
+        sensors[L.SENSOR_ACC + i] = truth[L.TRUTH_SF + i]
+        sensors[L.SENSOR_GYRO + i] = truth[L.TRUTH_RATE + i]
+    qw, qx, qy, qz = truth[L.TRUTH_Q], truth[L.TRUTH_Q + 1], truth[L.TRUTH_Q + 2], truth[L.TRUTH_Q + 3]
+    # m_frd = R^T m_ned, R the FRD -> NED rotation of the quaternion.
+    r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
+    r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
+    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+    mn, me, md = mag_ned[0], mag_ned[1], mag_ned[2]
+    sensors[L.SENSOR_MAG] = r00 * mn + r10 * me + r20 * md
+    sensors[L.SENSOR_MAG + 1] = r01 * mn + r11 * me + r21 * md
+    sensors[L.SENSOR_MAG + 2] = r02 * mn + r12 * me + r22 * md
+    h = home_alt - truth[L.TRUTH_POS + 2]
+    sensors[L.SENSOR_PRESS] = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588  # ISA troposphere, hPa
+    sensors[L.SENSOR_PALT] = h
+    sensors[L.SENSOR_TEMP] = 15.0 - 6.5e-3 * h
+    sensors[L.SENSOR_FIELDS] = L.FIELD_ALL
+    lat, lon, alt = _geodetic(geo, truth[L.TRUTH_POS], truth[L.TRUTH_POS + 1], truth[L.TRUTH_POS + 2])
+    vn, ve, vd = truth[L.TRUTH_VEL], truth[L.TRUTH_VEL + 1], truth[L.TRUTH_VEL + 2]
+    gps[L.GPS_FIX] = 3.0
+    gps[L.GPS_LAT], gps[L.GPS_LON], gps[L.GPS_ALT] = lat, lon, alt
+    gps[L.GPS_EPH], gps[L.GPS_EPV] = 0.0, 0.0
+    gps[L.GPS_VEL_NED], gps[L.GPS_VEL_NED + 1], gps[L.GPS_VEL_NED + 2] = vn, ve, vd
+    gps[L.GPS_SATS] = 10.0
+    gps[L.GPS_COG] = math.degrees(math.atan2(ve, vn)) % 360.0
+    gps[L.GPS_SPEED] = math.hypot(vn, ve)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """The exact stand-in's parameters: none (every SIM_* sensor setting is ignored)."""
+
+    @classmethod
+    def from_sim_params(cls, values) -> "SensorParams":
+        return cls()
+
+
+class SensorSuite:
+    """Exact sensors computed from the truth, with sitl.sensors.suite.SensorSuite's interface."""
+
+    def __init__(self, params: SensorParams, seed: np.random.SeedSequence, home: GeoOrigin, period_us: int):
+        self._home_alt = float(home.alt)
+        self._geo = geodetic_constants(home)
+        self._mag = np.array(_EXACT_MAG_NED)
+        self._sensors = np.zeros(L.SENSOR_SIZE)
+        self._gps = np.zeros(L.GPS_SIZE)
+
+    def set_params(self, params: SensorParams) -> None:
+        pass
+
+    def inject(self, unit: int, kind: int, instance: int = 0) -> None:
+        raise ValueError(f"the exact sensors cannot fail (unit {unit}, type {kind})")
+
+    def sample(self, t_us: int, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        _exact_sample(truth, self._home_alt, self._geo, self._mag, self._sensors, self._gps)
+        return self._sensors, (self._gps if t_us % _GPS_PERIOD_US == 0 else None)
 
 
 @dataclass(frozen=True)
@@ -202,11 +292,16 @@ class Counters:
     reconnects: int = 0
     param_sets: int = 0
     param_rejected: int = 0
+    commands: int = 0
     ignored: int = 0
     send_errors: int = 0
+    period_us: float = 0.0
+    """Mean wall time of one period's work (environment, plant, truth, sensors, framing, send), us."""
 
     def summary(self) -> str:
-        return ", ".join(f"{f.name} {getattr(self, f.name)}" for f in fields(self))
+        return ", ".join(f"{f.name} {getattr(self, f.name):.2f}" if f.name == "period_us" else
+                         f"{f.name} {getattr(self, f.name)}" for f in fields(self))  # fmt: skip
+
 
 
 class _TruthLog:
@@ -218,13 +313,13 @@ class _TruthLog:
         self._rows = np.empty((4096, len(self.COLUMNS)))
         self._n = 0
 
-    def append(self, t: float, x: np.ndarray, obs: np.ndarray, w: np.ndarray) -> None:
+    def append(self, t: float, x: np.ndarray, eta: np.ndarray, w: np.ndarray) -> None:
         if self._n == self._rows.shape[0]:
             self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
         row = self._rows[self._n]
         row[0] = t
         row[1:4] = x[0:3]
-        row[4:7] = obs[OBS_ETA : OBS_ETA + 3]
+        row[4:7] = eta
         row[7:10] = x[3:6]
         row[10:14] = w
         self._n += 1
@@ -249,10 +344,14 @@ class SimServer:
         self.err = err if err is not None else sys.stderr
         self.counters = Counters()
         base = params or VehicleParams()
-        # One root of randomness; children in a fixed order: [environment].
-        (env_seq,) = np.random.SeedSequence(config.seed).spawn(1)
+        # One root of randomness; children in a fixed order: [environment, sensors]. New children go
+        # last, so that the environment keeps the first one (and a seed its disturbance stream).
+        env_seq, sensor_seq = np.random.SeedSequence(config.seed).spawn(2)
         self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)), random_from_start=False)
         self.environment.set_param("SIM_SPEEDUP", config.speedup)
+        self._sensor_params = SensorParams.from_sim_params(self.environment.param_values())
+        self.sensors = SensorSuite(self._sensor_params, sensor_seq, config.home, config.period_us)
+        self._motors_off = 0  # bit i: rotor i + 1 failed by MAV_CMD_INJECT_FAILURE (no thrust, no drag torque)
         options = ModelOptions(formulation=config.formulation, ground=True)
         dt = 1.0 / config.physics_rate
         # Compile the stepping kernels now, not on the autopilot's first answer (seconds on a busy machine).
@@ -266,7 +365,7 @@ class SimServer:
         self._scenario_ramps = config.scenario is not None and any(
             isinstance(e, RampEvent) for e in config.scenario.events
         )
-        self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID)
+        self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID, config.home)
         self.decoder = LinkDecoder()
         self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
         self._log = _TruthLog() if config.log_path is not None else None
@@ -279,8 +378,9 @@ class SimServer:
         self._w_max = self.model.params.w_max
         self._g = self.model.params.g
         self._w_cmd = np.zeros(4)
-        self._obs = np.zeros(OBS_SIZE)
-        self._obs_link = self._obs[:OBS_LINK]  # a view: what the state datagram carries, framed without a copy
+        self._truth = np.zeros(L.TRUTH_SIZE)  # filled in place every period (the sensors read it, the codec frames it)
+        self._eta = np.zeros(3)
+        self._busy_ns = 0
         self._R = np.eye(3)
         self._steps = 0
         self._time_usec = 0
@@ -362,6 +462,7 @@ class SimServer:
             except OSError as exc:
                 self._say(f"cannot write the log {self.config.log_path}: {exc}")
         self.counters.malformed = self.decoder.malformed
+        self.counters.period_us = self._busy_ns / max(self._steps, 1) / 1000.0
         self.counters.ignored += self.decoder.ignored
         self._say(f"stopped at t = {self._time_usec / 1e6:.3f} s sim; {self.counters.summary()}")
 
@@ -409,6 +510,8 @@ class SimServer:
                 self._on_param_read(msg)
             elif type(msg) is ParamRequestList:
                 self._on_param_list(msg)
+            elif type(msg) is CommandLong:
+                self._on_command(msg)
 
     # ------------------------------------------------------------------ lockstep
 
@@ -429,6 +532,7 @@ class SimServer:
 
     def _advance(self, w: np.ndarray, armed: bool = True) -> None:
         """One control period with rotor speed commands w (rad/s), then the new state out."""
+        t0 = time.perf_counter_ns()
         env, model = self.environment, self.model
         if self._flight_start_us is None and armed:
             self._flight_start_us = self._time_usec
@@ -444,8 +548,11 @@ class SimServer:
             for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
                 self._send_param(name, value)
         if self._speedup > 0.0:
+            self._busy_ns += time.perf_counter_ns() - t0
             self._pace()
+            t0 = time.perf_counter_ns()
         self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
+        self._busy_ns += time.perf_counter_ns() - t0
 
     def _environment_step(self, t: float) -> None:
         """The scenario events due and the environment for the next period, at sim time t.
@@ -467,6 +574,10 @@ class SimServer:
                 self._apply_scenario(t_flight)
         x = model.x  # (a new array after a ground contact: take the views each period)
         env.step(t, self._period_s, x[0:3], x[3:6], self._R, out=model.env)  # filled in place, no new array
+        if self._motors_off:
+            for i in range(MOTOR_COUNT):
+                if self._motors_off & (1 << i):
+                    model.env[dyn.E_MUL + i] = 0.0  # an injected motor failure: that rotor is off
         if env.plant_params_version != self._plant_version:
             self._plant_version = env.plant_params_version
             model.params = env.plant_params()
@@ -486,16 +597,22 @@ class SimServer:
             for name, value in self.environment.param_values().items():
                 if before[name] != value:  # keep the autopilot's copy of the SIM_* table in step
                     self._send_param(name, value)
+            self._sync_sensor_params()
         self._sync_speedup()  # a ramp may move SIM_SPEEDUP without an event
 
     def _refresh_state(self) -> None:
-        """Observe the model and frame the state datagram (and the log row) for the current time."""
+        """Observe the model, sample the sensors and frame the period's datagram (and the log row).
+
+        Called once per simulated period (and once at start): a re-sent state is the same datagram,
+        so the sensors' random streams advance with simulated time only, never with the wall clock.
+        """
         model = self.model
         # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
-        _observe(model.x, model.derivative(), self._form, self._g, self._obs, self._R)
-        self._state_datagram = self.encoder.state(self._time_usec, self._obs_link)
+        _observe(model.x, model.derivative(), self._form, self._g, self._truth, self._eta, self._R)
+        sensors, gps = self.sensors.sample(self._time_usec, self._truth)
+        self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps)
         if self._log is not None:
-            self._log.append(self._time_usec / 1e6, model.x, self._obs, model.w)
+            self._log.append(self._time_usec / 1e6, model.x, self._eta, model.w)
 
     def _send(self, data: bytes) -> None:
         try:
@@ -559,7 +676,15 @@ class SimServer:
             self._warn(f"PARAM_SET rejected: {exc}")
             value = self.environment.get_param(msg.name)
         self._sync_speedup()
+        self._sync_sensor_params()
         self._send_param(msg.name, value)
+
+    def _sync_sensor_params(self) -> None:
+        """Hand the sensors their SIM_* parameters again if any of theirs changed."""
+        params = SensorParams.from_sim_params(self.environment.param_values())
+        if params != self._sensor_params:
+            self._sensor_params = params
+            self.sensors.set_params(params)
 
     def _on_param_read(self, msg: ParamRequestRead) -> None:
         if not self._addressed(msg.target_system, msg.target_component):
@@ -581,6 +706,40 @@ class SimServer:
         for name, value in self.environment.param_values().items():
             self._send_param(name, value)
 
+    # ------------------------------------------------------------------ commands
+
+    def _on_command(self, msg: CommandLong) -> None:
+        """COMMAND_LONG: MAV_CMD_INJECT_FAILURE is carried out and ACKed; any other command is UNSUPPORTED.
+
+        Sensor units go to the sensors (ValueError: UNSUPPORTED); FAILURE_UNIT_SYSTEM_MOTOR turns
+        rotors off and on (``motor_failure``). Applied between two steps: the next period has it.
+        The autopilot re-sends a command whose ACK it missed: applying one twice changes nothing.
+        """
+        if not self._addressed(msg.target_system, msg.target_component):
+            self.counters.ignored += 1
+            return
+        self.counters.commands += 1
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if msg.command == mavlink.MAV_CMD_INJECT_FAILURE:
+            unit, kind, instance = (_rounded(p) for p in msg.params[:3])
+            if unit is None or kind is None or instance is None:
+                result = mavlink.MAV_RESULT_DENIED
+            elif unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR:
+                self._motors_off, result = motor_failure(self._motors_off, kind, instance)
+            elif unit in _FAILURE_UNIT_NAMES:
+                try:
+                    self.sensors.inject(unit, kind, instance)
+                    result = mavlink.MAV_RESULT_ACCEPTED
+                except ValueError as exc:
+                    self._warn(f"failure injection not supported: {exc}")
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                self._say(f"t = {self._time_usec / 1e6:.3f} s: failure {_FAILURE_UNIT_NAMES[unit]} "
+                          f"{'ok' if kind == mavlink.FAILURE_TYPE_OK else f'type {kind}'} instance {instance}"
+                          + (f" (motors off: {self._motors_off:04b})" if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+                             else ""))  # fmt: skip
+        if self._peer is not None:
+            self._send(self.encoder.command_ack(msg.command, result, msg.source_system, msg.source_component))
+
 
 def _sanitize(c: float) -> float:
     """A rotor command forced into [0, 1]; NaN means no usable command: rotor off."""
@@ -601,3 +760,30 @@ def install_signal_handlers(server: SimServer) -> None:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+
+
+# ---------------------------------------------------------------- commands (failure injection)
+
+_FAILURE_UNIT_NAMES = {
+    mavlink.FAILURE_UNIT_SENSOR_GYRO: "gyro", mavlink.FAILURE_UNIT_SENSOR_ACCEL: "accel",
+    mavlink.FAILURE_UNIT_SENSOR_MAG: "mag", mavlink.FAILURE_UNIT_SENSOR_BARO: "baro",
+    mavlink.FAILURE_UNIT_SENSOR_GPS: "gps", mavlink.FAILURE_UNIT_SYSTEM_MOTOR: "motor",
+}  # fmt: skip
+
+
+def _rounded(x: float) -> int | None:
+    """A COMMAND_LONG parameter as PX4 reads an integer from it (x + 0.5 truncated); None if not finite."""
+    return int(x + 0.5) if math.isfinite(x) and abs(x) < 2.0**31 else None
+
+
+def motor_failure(mask: int, kind: int, instance: int) -> tuple[int, int]:
+    """(new motors-off mask, MAV_RESULT) of INJECT_FAILURE(motor, kind, instance), as PX4's ``failure motor``.
+
+    Types OK (restore) and OFF only; instance 1..4 is that rotor, 0 all of them.
+    """
+    if kind not in (mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_OFF):
+        return mask, mavlink.MAV_RESULT_UNSUPPORTED
+    if not 0 <= instance <= MOTOR_COUNT:
+        return mask, mavlink.MAV_RESULT_DENIED
+    bits = (1 << MOTOR_COUNT) - 1 if instance == 0 else 1 << (instance - 1)
+    return (mask | bits if kind == mavlink.FAILURE_TYPE_OFF else mask & ~bits), mavlink.MAV_RESULT_ACCEPTED

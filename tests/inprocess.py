@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.flight import Estimate, FlightController, FlightMode, FlightSettings
+from autopilot.estimation.estimate import Estimate
+from autopilot.flight import FlightController, FlightMode, FlightSettings
 from quadcore.frames import DEFAULT_HOME
 from quadcore.model.quadmodel import QuadModel
 from quadcore.model.params import ModelOptions, VehicleParams

@@ -30,7 +30,8 @@ import pytest
 from pymavlink import mavutil
 
 from autopilot.cli import main as cli_main
-from autopilot.flight import Estimate, FlightController, FlightMode
+from autopilot.estimation.estimate import Estimate
+from autopilot.flight import FlightController, FlightMode
 from autopilot.mavlink.links import (
     LinkSet,
     TcpClientLink,

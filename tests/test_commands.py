@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.flight import CommandResult, Estimate, FlightController, FlightMode
+from autopilot.estimation.estimate import Estimate
+from autopilot.flight import CommandResult, FlightController, FlightMode
 from autopilot.mavlink.commands import CommandProtocol, statustext
 from autopilot.mavlink.modes import (
     GENERIC_CUSTOM_MODES,
@@ -466,3 +467,106 @@ def test_land_at_lat_lon_zero_means_here():
     h = Harness()
     assert h.long(21, 0, 0, 0, NAN, 0.0, 0.0, 0.0).result == OK
     assert h.flight.calls[-1] == ("land", None)
+
+
+# --------------------------------------------------------------------------- MAVProxy's everyday commands
+
+
+class _Item:
+    def __init__(self, command):
+        self.command = command
+
+
+class _Mission:
+    def __init__(self, *commands):
+        self.items = [_Item(c) for c in commands]
+
+
+def test_mavproxy_land_is_do_land_start_and_flies_the_landing_sequence():
+    # MAVProxy's `land` (mavproxy_misc.cmd_land): COMMAND_LONG DO_LAND_START, target component 0, all params 0.
+    h = Harness()
+    ack = h.long(mavlink.MAV_CMD_DO_LAND_START, target=(1, 0))
+    assert ack.result == DENIED and h.flight.calls == []
+    assert "mode land" in "".join(h.texts())  # says what to type instead
+    h.flight.mission = _Mission(16, 16, mavlink.MAV_CMD_DO_LAND_START, 16, 21)
+    assert h.long(mavlink.MAV_CMD_DO_LAND_START, target=(1, 0)).result == OK
+    assert h.flight.calls == [("start_mission", 3)]  # Mission mode from the item after the marker, as PX4
+    h.flight.mission = _Mission(16, mavlink.MAV_CMD_DO_LAND_START)  # a marker with nothing after it
+    assert h.long(mavlink.MAV_CMD_DO_LAND_START, 1, target=(1, 0)).result == DENIED
+
+
+def test_mavproxy_takeoff_5_says_exactly_what_to_type():
+    # MAVProxy's `takeoff 5` (mavproxy_cmdlong.cmd_takeoff): params 1-6 are 0, param7 = 5.
+    h = Harness()
+    ack = h.long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+    assert ack.result == DENIED and h.flight.calls == []
+    text = "".join(h.texts())
+    assert f"takeoff {DEFAULT_HOME.alt + 5.0:g}" in text and "AMSL" in text
+    assert h.long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, DEFAULT_HOME.alt + 5.0).result == OK
+    assert h.flight.calls == [("takeoff", pytest.approx(5.0))]
+
+
+def test_preflight_storage_read_write_accepted_reset_restores_defaults():
+    h = Harness()
+    store = h.proto.store
+    reset: list = []
+    h.proto._on_params_reset = reset.append
+    assert h.long(mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0).result == OK  # read: loaded at start
+    assert h.long(mavlink.MAV_CMD_PREFLIGHT_STORAGE, 1).result == OK  # write: saved on every change
+    assert h.long(mavlink.MAV_CMD_PREFLIGHT_STORAGE, 3).result == DENIED
+    default_wind = store.get("SIM_WIND_SPD")
+    store.set("SIM_WIND_SPD", default_wind + 4.0)
+    store.set("MPC_XY_CRUISE", 4.5)
+    store.set("SIM_SPEEDUP", 20.0)
+    h.flight.armed = True
+    assert h.long(mavlink.MAV_CMD_PREFLIGHT_STORAGE, 2).result == DENIED and reset == []
+    assert "disarm" in "".join(h.texts()).lower()
+    h.flight.armed = False
+    assert h.long(mavlink.MAV_CMD_PREFLIGHT_STORAGE, 2).result == OK
+    assert sorted(reset[0]) == ["MPC_XY_CRUISE", "SIM_WIND_SPD"]
+    assert store.get("SIM_WIND_SPD") == default_wind and store.get("MPC_XY_CRUISE") == ParamStore().get("MPC_XY_CRUISE")
+    assert store.get("SIM_SPEEDUP") == 20.0 and store.get("MAV_SYS_ID") == 1.0  # the session's, kept
+
+
+def test_long_statustext_arrives_in_id_chunks_that_pymavlink_decodes_and_joins():
+    text = "Rotors saturated: roll/pitch reduced (yaw 0%, roll/pitch 34%) while climbing at 4 m/s"
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    frames = b"".join(m.pack(mav) for m in statustext(4, text) + statustext(4, text))
+    rx = mavlink.MAVLink(None)
+    decoded = rx.parse_buffer(frames)
+    assert [m.get_type() for m in decoded] == ["STATUSTEXT"] * 4
+    first, second = decoded[:2], decoded[2:]
+    assert [m.chunk_seq for m in first] == [0, 1] and len({m.id for m in first}) == 1 and first[0].id != 0
+    assert second[0].id != first[0].id  # each text has its own id
+    assert "".join(m.text for m in first) == text
+    assert len(first[0].text) == 50 and first[-1].text == text[50:]
+
+
+# --------------------------------------------------------------------------- "Rotors saturated" only when real
+
+
+def _saturation_texts(flight):
+    return [e.text for e in flight.events if e.kind == "statustext" and e.text.startswith("Rotors saturated")]
+
+
+def test_a_calm_square_flight_reports_no_rotor_saturation():
+    from tests.test_flight import fly_square
+
+    f = fly_square()
+    assert not f.fc.armed and f.fc.mission_state.name == "COMPLETE"  # flown, landed, disarmed
+    assert _saturation_texts(f) == []
+
+
+def test_a_payload_beyond_the_rotors_is_still_reported():
+    from autopilot.flight import FlightSettings
+    from quadcore.model.params import VehicleParams
+    from tests.inprocess import make_flight
+
+    p = VehicleParams()
+    heavy = p.replace(m=1.3 * 4 * p.k * p.w_max**2 / p.g)  # hover needs 130 % of the rotors' full thrust
+    f = make_flight(plant=heavy, settings=FlightSettings(vehicle=heavy))  # VEH_MASS set to the loaded mass
+    assert f.fc.takeoff(3.0).result == 0 and f.fc.arm().result == 0
+    f.run(3)
+    texts = _saturation_texts(f)
+    assert texts and "thrust" in texts[0]
+    assert max(x[2] for x in f.track) < 0.5  # it indeed cannot climb

@@ -1,4 +1,5 @@
-"""The user tools of quadsim: ground-station client, launcher, fly, campaign, CLI and pytest plugin.
+"""The user tools of quadsim: ground-station client, launcher, fly, CLI and pytest plugin (campaigns:
+tests/test_campaign.py).
 
 Unit tests use a scripted MAVLink peer on loopback (a fake vehicle speaking the protocol) and
 synthetic tracks; the end-to-end tests (marked e2e) fly real simulator + autopilot processes.
@@ -24,7 +25,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav2
 
 from autopilot.mission import MissionItem, load_wpl
-from quadsim import campaign, cli
+from quadsim import cli
 from quadsim.fly import (
     FlightSummary,
     PlannedItem,
@@ -418,135 +419,6 @@ def test_flight_summary_json_round_trip():
     assert d["waypoints"][1]["within_radius"] is True
 
 
-# --- campaigns ---------------------------------------------------------------------------------------------
-
-
-def _campaign_file(tmp_path: Path, body: str) -> Path:
-    (tmp_path / "m.txt").write_text(SQUARE.read_text())
-    p = tmp_path / "camp.toml"
-    p.write_text(textwrap.dedent(body))
-    return p
-
-
-GOOD = """
-    [[event]]
-    t = 5.0
-    set = { SIM_WIND_TURB = 0.5 }
-
-    [campaign]
-    mission = "m.txt"
-    runs = 5
-    seed = 3
-    speedup = 40
-
-    [campaign.ranges]
-    SIM_WIND_SPD = [0.0, 5.0]
-    SIM_WIND_DIR = [0.0, 360.0]
-    SIM_ENGINE_FAIL = [0, 3]
-    MPC_XY_CRUISE = 2.0
-
-    [campaign.criteria]
-    max_tracking_error_m = 3.0
-    all_waypoints_reached = true
-    max_duration_s = 120
-"""
-
-
-def test_campaign_file_is_parsed(tmp_path):
-    spec = campaign.load_campaign(_campaign_file(tmp_path, GOOD))
-    assert spec.mission == tmp_path / "m.txt" and spec.runs == 5 and spec.seed == 3 and spec.speedup == 40.0
-    assert spec.timeout_s == 240.0  # 2 x max_duration_s
-    ranges = {r.name: r for r in spec.ranges}
-    assert (ranges["SIM_WIND_SPD"].low, ranges["SIM_WIND_SPD"].high) == (0.0, 5.0)
-    assert ranges["SIM_ENGINE_FAIL"].integer and not ranges["SIM_WIND_DIR"].integer
-    assert ranges["MPC_XY_CRUISE"].low == ranges["MPC_XY_CRUISE"].high == 2.0
-    assert spec.criteria == (("max_tracking_error_m", 3.0), ("all_waypoints_reached", True), ("max_duration_s", 120.0))
-
-
-@pytest.mark.parametrize("change, message", [
-    (("runs = 5", "runs = 0"), "runs: must be a whole number >= 1"),
-    (('mission = "m.txt"', 'mission = "nope.txt"'), "mission: file not found"),
-    (("SIM_WIND_SPD = [0.0, 5.0]", "SIM_WIND_SPD = [5.0, 1.0]"), "low 5 is above high 1"),
-    (("SIM_WIND_SPD = [0.0, 5.0]", "SIM_WIND_SPD = [0.0, 500.0]"), r"outside the parameter's range \[0, 50\]"),
-    (("SIM_WIND_SPD = [0.0, 5.0]", "SIM_WIND_SPED = [0.0, 5.0]"), "did you mean SIM_WIND_SPD"),
-    (("SIM_WIND_SPD = [0.0, 5.0]", 'SIM_WIND_SPD = "fast"'), "must be \\[low, high\\]"),
-    (("SIM_ENGINE_FAIL = [0, 3]", "SIM_ENGINE_FAIL = [0, 2.5]"), "whole-number bounds"),
-    (("max_duration_s = 120", "max_time = 120"), "unknown criterion 'max_time'"),
-    (("all_waypoints_reached = true", "all_waypoints_reached = 1"), "must be true or false"),
-    (("seed = 3", "sed = 3"), "unknown key"),
-])
-def test_campaign_file_errors_are_clear(tmp_path, change, message):
-    old, new = change
-    assert old in GOOD
-    path = _campaign_file(tmp_path, GOOD.replace(old, new))
-    with pytest.raises(campaign.CampaignError, match=message) as info:
-        campaign.load_campaign(path)
-    assert str(path) in str(info.value)
-
-
-def test_campaign_needs_a_campaign_table(tmp_path):
-    path = _campaign_file(tmp_path, "[[event]]\nt = 1.0\nset = { SIM_WIND_SPD = 1.0 }\n")
-    with pytest.raises(campaign.CampaignError, match=r"has no \[campaign\] table"):
-        campaign.load_campaign(path)
-
-
-def test_sampling_is_deterministic_and_independent_of_the_run_count(tmp_path):
-    spec = campaign.load_campaign(_campaign_file(tmp_path, GOOD))
-    a = campaign.plan_runs(spec, tmp_path / "out")
-    b = campaign.plan_runs(spec, tmp_path / "out")
-    more = campaign.plan_runs(spec, tmp_path / "out", runs=8)
-    assert a == b and more[:5] == a
-    assert len({r.seed for r in more}) == 8
-    for r in more:
-        p = dict(r.params)
-        assert 0.0 <= p["SIM_WIND_SPD"] <= 5.0 and 0.0 <= p["SIM_WIND_DIR"] <= 360.0
-        assert p["SIM_ENGINE_FAIL"] in (0.0, 1.0, 2.0, 3.0) and p["MPC_XY_CRUISE"] == 2.0
-    assert len({dict(r.params)["SIM_WIND_SPD"] for r in more}) == 8
-    other = campaign.plan_runs(campaign._replace(spec, seed=4), tmp_path / "out")
-    assert [r.seed for r in other] != [r.seed for r in a]
-    assert a[2].out_dir == str(tmp_path / "out" / "runs" / "run_002")
-
-
-def test_criteria_evaluation():
-    crit = (("max_tracking_error_m", 1.0), ("rms_tracking_error_m", 0.5), ("all_waypoints_reached", True),
-            ("waypoints_within_radius", True), ("max_duration_s", 60.0))
-    assert all(campaign.evaluate(crit, _summary()).values())
-    v = campaign.evaluate(crit, _summary(max_err=1.5, duration=70.0, closest=1.2))
-    assert (v["max_tracking_error_m"], v["max_duration_s"], v["waypoints_within_radius"]) == (False, False, False)
-    assert v["rms_tracking_error_m"] and v["completed"] and v["all_waypoints_reached"]
-    v = campaign.evaluate(crit, _summary(reached=False, completed=False))
-    assert not v["completed"] and not v["all_waypoints_reached"] and not v["max_duration_s"]
-    assert not campaign.evaluate(crit, _summary(max_err=math.nan))["max_tracking_error_m"]
-    assert not any(campaign.evaluate(crit, None).values())
-
-
-def test_report_from_results(tmp_path):
-    spec = campaign.load_campaign(_campaign_file(tmp_path, GOOD))
-    runs = campaign.plan_runs(spec, tmp_path / "out", runs=3)
-    track = np.c_[np.linspace(0, 50, 60), np.linspace(0, 20, 60), np.full(60, 0.5), np.full(60, -5.0)]
-    results = [
-        campaign.RunResult(runs[0], _summary(max_err=0.8), "", track),
-        campaign.RunResult(runs[1], _summary(max_err=3.4), "", track),  # fails max_tracking_error_m
-        campaign.RunResult(runs[2], None, "FlyError: vehicle 5 did not start"),
-    ]
-    ok = campaign.write_report(tmp_path / "out", spec, results)
-    assert ok is False
-    md = (tmp_path / "out" / "report.md").read_text()
-    rows = [line for line in md.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
-    assert len(rows) == 3
-    assert "0.80" in rows[0] and rows[0].rstrip().endswith("PASS |")
-    assert "3.40" in rows[1] and "**fail**" in rows[1] and "**FAIL**" in rows[1]
-    assert "1 of 3 runs met every criterion" in md and "FlyError: vehicle 5 did not start" in md
-    assert f"| {runs[0].seed} |" in rows[0]
-    report = json.loads((tmp_path / "out" / "report.json").read_text())
-    assert report["passed"] is False and report["runs_passed"] == 1 and report["worst_run"] == 1
-    assert report["runs"][1]["criteria"]["max_tracking_error_m"] is False
-    assert report["runs"][0]["summary"]["max_error_m"] == 0.8
-    for name in ("tracking_error.png", "worst_run_path.png"):
-        assert (tmp_path / "out" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert campaign.write_report(tmp_path / "out2", spec, results[:1]) is True
-
-
 # --- launcher -----------------------------------------------------------------------------------------------
 
 
@@ -600,18 +472,12 @@ def test_stop_process_kills_what_ignores_sigterm():
 def test_cli_usage_errors(tmp_path, capsys):
     assert cli.main(["fly", str(tmp_path / "missing.txt")]) == 2
     assert "missing.txt: mission file not found" in capsys.readouterr().err
-    bad = _campaign_file(tmp_path, GOOD.replace("runs = 5", "runs = -1"))
-    assert cli.main(["campaign", str(bad)]) == 2
-    assert "runs: must be a whole number >= 1" in capsys.readouterr().err
     assert cli.main(["--speedup", "-1"]) == 2
     assert "must be a finite number >= 0" in capsys.readouterr().err
     assert cli.main(["fly", str(SQUARE), "--param", "SIM_WIND_SPD"]) == 2
     assert "expected NAME=VALUE" in capsys.readouterr().err
     assert cli.main(["reproduce", "--help"]) == 0  # delegated to quadsim.reproduce with its own options
     assert "usage: quad-sim reproduce" in capsys.readouterr().out
-    good = _campaign_file(tmp_path, GOOD)
-    assert cli.main(["campaign", str(good), "--scheduler", "localhost:8786"]) == 2
-    assert "tcp://HOST:PORT" in capsys.readouterr().err
 
 
 # --- end to end: real processes ------------------------------------------------------------------------------
@@ -668,66 +534,6 @@ def test_pytest_plugin_docstring_example(tmp_path):
     assert "1 passed" in r.stdout
 
 
-SHORT_CAMPAIGN = """
-    [campaign]
-    mission = "short.txt"
-    runs = 2
-    seed = 11
-    speedup = 50
-
-    [campaign.ranges]
-    SIM_WIND_SPD = [0.0, 2.0]
-
-    [campaign.criteria]
-    max_tracking_error_m = 3.0
-    all_waypoints_reached = true
-    waypoints_within_radius = true
-    max_duration_s = 90
-"""
-
-SHORT_MISSION = """QGC WPL 110
-0\t1\t3\t22\t0\t0\t0\t0\t0\t0\t3\t1
-1\t0\t1\t16\t0\t1.0\t0\t0\t8\t0\t-3\t1
-2\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1
-"""
-
-
-def _check_campaign_output(out: Path, runs: int) -> None:
-    report = json.loads((out / "report.json").read_text())
-    assert report["passed"] is True and report["runs_passed"] == runs
-    seeds = [r["seed"] for r in report["runs"]]
-    assert len(set(seeds)) == runs
-    for r in report["runs"]:
-        s = r["summary"]
-        assert s["completed"] and s["all_waypoints_reached"]
-        assert s["max_error_m"] < 3.0 and 0.0 <= r["params"]["SIM_WIND_SPD"] <= 2.0
-        assert s["params"]["SIM_WIND_SPD"] == pytest.approx(r["params"]["SIM_WIND_SPD"], rel=1e-6)
-    assert (out / "report.md").read_text().count("| PASS |") == runs
-    assert (out / "worst_run_path.png").stat().st_size > 0
-
-
-@pytest.mark.e2e
-def test_campaign_local_two_runs(tmp_path):
-    (tmp_path / "short.txt").write_text(SHORT_MISSION)
-    (tmp_path / "camp.toml").write_text(textwrap.dedent(SHORT_CAMPAIGN))
-    rc = cli.main(["campaign", str(tmp_path / "camp.toml"), "--jobs", "2", "--out", str(tmp_path / "out"),
-                   "--no-progress"])
-    assert rc == 0
-    _check_campaign_output(tmp_path / "out", 2)
-
-
-@pytest.mark.e2e
-def test_campaign_on_a_dask_local_cluster(tmp_path):
-    distributed = pytest.importorskip("distributed")
-    (tmp_path / "short.txt").write_text(SHORT_MISSION)
-    (tmp_path / "camp.toml").write_text(textwrap.dedent(SHORT_CAMPAIGN))
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:
-        rc = cli.main(["campaign", str(tmp_path / "camp.toml"), "--scheduler", cluster.scheduler_address,
-                       "--out", str(tmp_path / "out"), "--no-progress"])
-    assert rc == 0
-    _check_campaign_output(tmp_path / "out", 2)
-
 
 def test_tracking_error_after_a_do_jump_is_measured_from_where_the_vehicle_came():
     from quadsim.fly import PlannedItem, tracking_errors
@@ -742,3 +548,85 @@ def test_tracking_error_after_a_do_jump_is_measured_from_where_the_vehicle_came(
     active = np.array([0, 1, 0])
     err = tracking_errors(points, active, plan)
     assert err.tolist() == [0.0, 0.0, 0.0]  # on the c-b line, not 5 m off the a-b leg
+
+
+# --- long STATUSTEXTs and .plan uploads against the scripted peer (issue 9) -----------------------------------
+
+
+def _chunks(text: str, text_id: int, severity: int = 4) -> list:
+    """STATUSTEXT frames of ``text`` as a MAVLink 2 sender splits it: 50 characters a chunk, same id."""
+    parts = [text[i:i + 50] for i in range(0, len(text), 50)] or [""]
+    if len(parts[-1]) == 50:
+        parts.append("")  # a NUL-only last chunk tells the receiver the text ended
+    return [mav2.MAVLink_statustext_message(severity, p.encode(), text_id, k) for k, p in enumerate(parts)]
+
+
+def test_long_statustexts_are_reassembled_one_line_per_message(tmp_path):
+    from quadsim.gcs import TextChunks, add_text_chunk, join_text_chunks
+
+    long_a = "Rotors saturated: roll/pitch reduced (yaw 0%, roll/pitch 34%) while holding position"
+    long_b = "B" * 100  # exactly two full chunks, ended by an empty third one
+    lines: list[tuple[int, str]] = []
+    gcs = GroundStation(target_system=42, stall_timeout=5.0, wall_margin=5.0,
+                        on_statustext=lambda t, sev, text: lines.append((sev, text)))
+    peer = FakeVehicle(gcs.port)
+    try:
+        gcs.wait_ready(5.0, require_home=False)
+        a, b = _chunks(long_a, 7, severity=4), _chunks(long_b, 8, severity=2)
+        assert len(a) == 2 and len(b) == 3
+        for msg in (a[0], b[0], mav2.MAVLink_statustext_message(6, b"short one", 0, 0), a[0], b[1], a[1], b[2]):
+            peer.send(msg)  # interleaved, with a duplicate chunk
+        gcs.wait_until(lambda: len(gcs.statustexts) >= 3, 60.0, "three texts")
+        gcs.run_for(1.0)
+        assert [text for _, _, text in gcs.statustexts] == ["short one", long_a, long_b]
+        assert lines == [(6, "short one"), (4, long_a), (2, long_b)]
+        peer.send(_chunks("C" * 60, 9)[0])  # the last chunk is lost: shown as far as it got, once
+        gcs.wait_until(lambda: len(gcs.statustexts) >= 4, 1000.0, "the stale text")  # 2 wall s = 200 sim s
+        assert gcs.statustexts[-1][2] == "C" * 50 + "..."
+    finally:
+        peer.close()
+        gcs.close()
+    pending, whole = add_text_chunk(None, 4, 1, "tail", 0.0)  # chunk 0 never came
+    assert pending is None and whole == "...tail"
+    assert join_text_chunks(TextChunks(4, ((0, "x" * 50), (2, "z")), 0.0)) == "x" * 50 + "...z"
+
+
+def test_plan_upload_goes_on_without_a_refused_fence_and_says_so(link, tmp_path):
+    import warnings as _warnings
+
+    from quadsim.gcs import PlanWarning
+    from quadsim.planfile import FenceCircle, Geofence, Plan, RallyPoint, save_plan
+
+    gcs, peer = link
+    gcs.wait_ready(5.0, require_home=False)
+    got: dict[int, list] = {0: [], 1: [], 2: []}
+    count: dict[int, int] = {}
+
+    def on_count(msg):
+        count[msg.mission_type] = msg.count
+        if msg.mission_type == 1:  # a vehicle without geofence support
+            peer.send(mav2.MAVLink_mission_ack_message(255, 190, mav2.MAV_MISSION_UNSUPPORTED, 1))
+        else:
+            peer.send(mav2.MAVLink_mission_request_int_message(255, 190, 0, msg.mission_type))
+
+    def on_item(msg):
+        got[msg.mission_type].append(msg)
+        if msg.seq + 1 < count[msg.mission_type]:
+            peer.send(mav2.MAVLink_mission_request_int_message(255, 190, msg.seq + 1, msg.mission_type))
+        else:
+            peer.send(mav2.MAVLink_mission_ack_message(255, 190, 0, msg.mission_type))
+
+    peer.handlers.update(MISSION_COUNT=on_count, MISSION_ITEM_INT=on_item)
+    path = tmp_path / "p.plan"
+    save_plan(Plan(load_wpl(SQUARE), Geofence(circles=(FenceCircle((-35.3632, 149.1652), 50.0),)),
+                   (RallyPoint(-35.3630, 149.1650, 12.0),)), path)
+    result = gcs.upload_plan(path)
+    assert (result.mission_items, result.fence_items, result.rally_items) == (6, 0, 1)
+    assert len(result.refused) == 1 and "refused the geofence (1 items)" in result.refused[0]
+    assert "MAV_MISSION_UNSUPPORTED" in result.refused[0] and "without them" in result.refused[0]
+    assert [m.command for m in got[2]] == [5100] and got[2][0].x == -353630000 and got[2][0].z == 12.0
+    assert [m.seq for m in got[0]] == [0, 1, 2, 3, 4, 5]
+    with _warnings.catch_warnings(record=True) as caught:
+        _warnings.simplefilter("always")
+        assert gcs.upload_mission(path) == 6  # the fixture's helper warns, never drops silently
+    assert [w.category for w in caught] == [PlanWarning]

@@ -212,3 +212,37 @@ def test_module_entry_point_rejects_unknown_section():
     proc = subprocess.run([sys.executable, "-m", "quadsim.reproduce", "2"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "unknown section" in proc.stderr
+
+
+def test_figure_titles_name_their_experiment(full):
+    """Every figure's title says which figure of the paper and which experiment (section) it shows."""
+    report, _ = full
+    paper_section = {"3": "3", "4": "4", "5.1": "5.1", "5.2": "5.2", "14": "5.1"}  # Fig. 14 is in Section 5.1
+    seen = []
+    for s in report.sections:
+        for name, draw in s.figures.items():
+            number = int(name[3:5])
+            title = draw.keywords["title"]
+            assert title.startswith(f"Fig. {number} - Section {paper_section[s.key]}: "), title
+            assert len(title) > len(f"Fig. {number} - Section {paper_section[s.key]}: ") + 20, title
+            seen.append(name)
+    assert sorted(seen) == sorted(FIGURES)
+
+
+def test_tiny_panels_carry_their_scale_in_the_label(full):
+    """A panel far below its unit (y of Fig. 16, ~1e-7 m) is drawn scaled, the scale written in its label."""
+    from quadsim import plots
+
+    assert plots.scaled_unit(0.67, "m") == (1.0, "m")
+    assert plots.scaled_unit(0.0, "m") == (1.0, "m")
+    assert plots.scaled_unit(2.5e-4, "m") == (1e6, "\u00b5m")
+    assert plots.scaled_unit(5e-3, "m") == (1e3, "mm")
+    assert plots.scaled_unit(1.8e-7, "m") == (1e9, "nm")
+    assert plots.scaled_unit(1.4e-6, "deg") == (1e6, "deg, x1e-6")
+    assert plots.scaled_unit(-3.7e-8, "deg") == (1e8, "deg, x1e-8")
+    report, _ = full
+    xi = _section(report, "5.2").figures["fig16_positions.png"].keywords["xi"]
+    peak_y = float(np.max(np.abs(xi[:, 1])))
+    assert peak_y < 1e-6  # the panel the issue is about
+    factor, unit = plots.scaled_unit(peak_y, "m")
+    assert unit == "nm" and 1.0 <= peak_y * factor < 1000.0  # ticks read 1..999

@@ -1,4 +1,6 @@
-"""The simulator process (quad-sitl) on a real UDP link, driven by a fake autopilot; and its MAVLink codec.
+"""The simulator process (quad-sitl) on a real UDP link, driven by a fake autopilot; its truth and faults.
+
+(The codec itself, both ends, is tested in tests/test_simlink_codec.py.)
 
 Every process test starts ``python -m sitl --instance K --speedup 0`` as a subprocess with its own
 instance number K (so tests can run side by side) and kills it in a ``finally``.
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import selectors
 import signal
 import socket
 import subprocess
@@ -22,10 +25,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.environment import SIM_PARAMS
 from quadcore.frames import GeoOrigin, euler_ned_from_model
-from quadcore.wire.simlink import ActuatorControls, LinkDecoder, LinkEncoder, ParamRequestList, ParamRequestRead, ParamSet
+from quadcore.wire import sim_layout as L
+from quadcore.wire.simlink import ActuatorControls, LinkDecoder, ParamRequestList, ParamRequestRead, ParamSet
 from quadcore.model.quadmodel import QuadModel
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
-from sitl.server import OBS_ETA, OBS_SIZE, _observe
+from sitl.server import ServerConfig, SimServer, _observe, motor_failure
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -61,19 +65,24 @@ def free_instance(k: int) -> int:
 # ---------------------------------------------------------------------------------------- harness
 
 
+PERIOD_KINDS = ["HIL_SENSOR", "HIL_STATE_QUATERNION", "ATTITUDE", "LOCAL_POSITION_NED"]
+
+
 @dataclass
 class State:
-    """One state datagram as the autopilot sees it."""
+    """One period's datagram as the autopilot sees it."""
 
     raw: bytes
     time_usec: int
-    imu: mavlink.MAVLink_highres_imu_message
+    sensor: mavlink.MAVLink_hil_sensor_message
+    hsq: mavlink.MAVLink_hil_state_quaternion_message
     att: mavlink.MAVLink_attitude_message
     pos: mavlink.MAVLink_local_position_ned_message
+    gps: mavlink.MAVLink_hil_gps_message | None = None
 
     @property
     def payloads(self) -> tuple[bytes, ...]:
-        """The three messages' payloads: the state, bit for bit, without the sequence numbers."""
+        """The messages' payloads: the period, bit for bit, without the sequence numbers."""
         out, i = [], 0
         while i < len(self.raw):  # unsigned MAVLink 2 frames: 10 header bytes, payload, 2 CRC bytes
             n = self.raw[i + 1]
@@ -92,6 +101,7 @@ class FakeAutopilot:
     params: list = field(default_factory=list)
     heartbeats: int = 0
     origins: list = field(default_factory=list)
+    acks: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -128,7 +138,7 @@ class FakeAutopilot:
                 continue
             msgs = mavlink.MAVLink(None).parse_buffer(data) or []
             kinds = [m.get_type() for m in msgs]
-            if kinds == ["HIGHRES_IMU", "ATTITUDE", "LOCAL_POSITION_NED"]:
+            if kinds[:4] == PERIOD_KINDS and kinds[4:] in ([], ["HIL_GPS"]):
                 return State(data, msgs[0].time_usec, *msgs)
             for m in msgs:
                 if m.get_type() == "HEARTBEAT":
@@ -138,6 +148,8 @@ class FakeAutopilot:
                     self.origins.append(m)
                 elif m.get_type() == "PARAM_VALUE":
                     self.params.append(m)
+                elif m.get_type() == "COMMAND_ACK":
+                    self.acks.append(m)
 
     def connect(self, timeout: float = 90.0) -> State:
         """Say hello until the SITL (possibly still compiling its kernels) sends its first state."""
@@ -264,11 +276,22 @@ def test_hover_stays_put_in_lockstep(sitl_factory):
     assert max(abs(s.att.roll) + abs(s.att.pitch) + abs(s.att.yaw) for s in states) < 1e-9
     last = states[-1]
     assert last.att.time_boot_ms == 2000 and last.pos.time_boot_ms == 2000
-    # Accelerometer = specific force in FRD: (0, 0, -g) in hover.
-    assert (last.imu.xacc, last.imu.yacc) == (0.0, 0.0)
-    assert last.imu.zacc == pytest.approx(-PARAMS.g, abs=1e-5)
-    assert last.imu.fields_updated == 0x3F
+    assert last.sensor.time_usec == last.hsq.time_usec == 2_000_000
+    # Truth: specific force in FRD (0, 0, -g) in hover, in mG; level; at home.
+    assert (last.hsq.xacc, last.hsq.yacc, last.hsq.zacc) == (0, 0, round(-PARAMS.g / 9.80665e-3))
+    assert last.hsq.attitude_quaternion == [1.0, 0.0, 0.0, 0.0]
+    assert (last.hsq.lat, last.hsq.lon, last.hsq.alt) == (-353632610, 1491652300, 584000)
+    # Sensors: the accelerometer reads about -g along z in hover, the barometer about the home altitude.
+    assert last.sensor.zacc == pytest.approx(-PARAMS.g, abs=1.0)
+    assert last.sensor.pressure_alt == pytest.approx(584.0, abs=5.0)
+    assert last.sensor.fields_updated & L.FIELD_ACC == L.FIELD_ACC
     assert ap.heartbeats >= 3  # t = 0, 1 s, 2 s
+    # The receiver's fixes come at SIM_GPS1_HZ (5 Hz by default) in the datagrams of their periods.
+    fixes = [s for s in states if s.gps is not None]
+    assert 8 <= len(fixes) <= 10, len(fixes)  # 2 s; the first may wait for the receiver's lag
+    assert all(s.gps.time_usec == s.time_usec for s in fixes)
+    fix = fixes[-1].gps
+    assert fix.fix_type == 3 and abs(fix.lat - -353632610) < 100 and abs(fix.lon - 1491652300) < 100
 
 
 def test_ground_holds_a_disarmed_vehicle_and_it_climbs_when_thrust_exceeds_weight(sitl_factory):
@@ -277,13 +300,14 @@ def test_ground_holds_a_disarmed_vehicle_and_it_climbs_when_thrust_exceeds_weigh
     for s in states:
         assert (s.pos.z, s.pos.vz) == (0.0, 0.0)
         # At rest on the ground the accelerometer reads -g (FRD), not the 0 of free fall.
-        assert (s.imu.xacc, s.imu.yacc, s.imu.zacc) == pytest.approx((0.0, 0.0, -PARAMS.g), abs=1e-6)
+        assert (s.hsq.xacc, s.hsq.yacc, s.hsq.zacc) == (0, 0, round(-PARAMS.g / 9.80665e-3))
+        assert (s.sensor.xacc, s.sensor.yacc, s.sensor.zacc) == pytest.approx((0.0, 0.0, -PARAMS.g), abs=1.0)
     s = ap.fly(states[-1], 100, controls=lambda k: (HOVER * 1.1,) * 4)[-1]
     assert s.pos.z < -0.1 and s.pos.vz < -0.6  # NED: climbing (about 0.15 m and 0.74 m/s after 0.4 s)
     # In the air the accelerometer reads thrust and drag only: -(T - A_z v_up) / m along z (FRD).
     w = float(np.float32(HOVER * 1.1)) * PARAMS.w_max
     thrust = 4.0 * PARAMS.k * w * w
-    assert s.imu.zacc == pytest.approx(-(thrust + PARAMS.Az * s.pos.vz) / PARAMS.m, abs=1e-5)
+    assert s.hsq.zacc * 9.80665e-3 == pytest.approx(-(thrust + PARAMS.Az * s.pos.vz) / PARAMS.m, abs=5e-3)
 
 
 def test_time_stands_still_without_answers(sitl_factory):
@@ -430,8 +454,8 @@ def test_same_seed_same_flight_at_any_speedup(sitl_factory, tmp_path):
 
 
 def states_vy(payloads: tuple[bytes, ...]) -> float:
-    """vy (NED) of a state given as its three payloads."""
-    return mavlink.MAVLink_local_position_ned_message.unpacker.unpack(payloads[2].ljust(28, b"\0"))[5]
+    """vy (NED) of a state given as its payloads."""
+    return mavlink.MAVLink_local_position_ned_message.unpacker.unpack(payloads[3].ljust(28, b"\0"))[5]
 
 
 def test_sigterm_exits_zero_and_writes_the_log(sitl_factory, tmp_path):
@@ -486,36 +510,6 @@ def test_bad_scenario_and_home_are_clear_errors(tmp_path):
 # ---------------------------------------------------------------------------------------- codec and observation
 
 
-def test_encoder_frames_equal_pymavlink():
-    rng = np.random.default_rng(1)
-    enc = LinkEncoder(42)
-    enc.seq = 254  # wraps to 0 inside the datagram
-    ref = mavlink.MAVLink(None, 42, 25)
-    ref.seq = 254
-    for _ in range(20):
-        v = rng.uniform(-20, 20, 15).tolist()
-        v[4] = 0.0  # a zero field in the middle; trailing zeros are stripped (MAVLink 2)
-        t = int(rng.integers(0, 2**40))
-        ms = t // 1000
-        expect = b""
-        for msg in (
-            ref.highres_imu_encode(t, *v[0:6], 0, 0, 0, 0, 0, 0, 0, 0x3F, 0),
-            ref.attitude_encode(ms, *v[6:9], *v[3:6]),
-            ref.local_position_ned_encode(ms, *v[9:15]),
-        ):
-            expect += msg.pack(ref)
-            ref.seq = (ref.seq + 1) % 256
-        assert enc.state(t, v) == expect
-    origin = GeoOrigin(-35.363261, 149.165230, 584.0)
-    expect = ref.heartbeat_encode(0, 8, 0, 0, 4, 3).pack(ref)
-    ref.seq = (ref.seq + 1) % 256
-    expect += ref.gps_global_origin_encode(-353632610, 1491652300, 584000, 123).pack(ref)
-    ref.seq = (ref.seq + 1) % 256
-    assert enc.heartbeat_origin(123, origin) == expect
-    expect = ref.param_value_encode(b"SIM_WIND_SPD", 5.0, 9, 26, 3).pack(ref)
-    assert enc.param_value("SIM_WIND_SPD", 5.0, 26, 3) == expect
-
-
 def test_decoder_fast_and_general_paths_agree_and_count_garbage():
     ap = mavlink.MAVLink(None, 1, 1)
     dec = LinkDecoder()
@@ -544,24 +538,146 @@ def test_decoder_fast_and_general_paths_agree_and_count_garbage():
 
 
 @pytest.mark.parametrize("formulation", list(Formulation))
-def test_observation_matches_the_model_and_conventions(formulation):
+def test_truth_matches_the_model_and_conventions(formulation):
     rng = np.random.default_rng(3)
     model = QuadModel(PARAMS, ModelOptions(formulation=formulation))
     code = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}[formulation]
+    T = np.diag([1.0, -1.0, -1.0])  # model <-> NED, body <-> FRD
+    truth, eta, R = np.zeros(L.TRUTH_SIZE), np.zeros(3), np.zeros((3, 3))
     for _ in range(10):
-        eta = rng.uniform(-1.2, 1.2, 3)
-        xi, xi_dot, nu = rng.normal(size=(3, 3))
-        model.reset(xi=xi, eta=eta, xi_dot=xi_dot, nu=nu, w=rng.uniform(300, 900, 4))
+        model.reset(xi=rng.normal(size=3), eta=rng.uniform(-1.2, 1.2, 3), xi_dot=rng.normal(size=3),
+                    nu=rng.normal(size=3), w=rng.uniform(300, 900, 4))  # fmt: skip
         snap = model.snapshot()
-        obs, R = np.zeros(OBS_SIZE), np.zeros((3, 3))
-        _observe(model.x, model.derivative(), code, PARAMS.g, obs, R)
+        _observe(model.x, model.derivative(), code, PARAMS.g, truth, eta, R)
         assert np.allclose(R, snap.R, atol=1e-12)
-        assert np.allclose(obs[OBS_ETA : OBS_ETA + 3], snap.eta, atol=1e-12)
-        assert np.allclose(obs[6:9], euler_ned_from_model(snap.eta), atol=1e-12)
-        assert np.allclose(obs[3:6], snap.nu * [1, -1, -1], atol=1e-12)
-        assert np.allclose(obs[9:12], snap.xi * [1, -1, -1]) and np.allclose(obs[12:15], snap.xi_dot * [1, -1, -1])
+        assert np.allclose(eta, snap.eta, atol=1e-12)
+        assert np.allclose(truth[L.TRUTH_EULER : L.TRUTH_EULER + 3], euler_ned_from_model(snap.eta), atol=1e-12)
+        assert np.allclose(truth[L.TRUTH_RATE : L.TRUTH_RATE + 3], T @ snap.nu, atol=1e-12)
+        assert np.allclose(truth[L.TRUTH_POS : L.TRUTH_POS + 3], T @ snap.xi)
+        assert np.allclose(truth[L.TRUTH_VEL : L.TRUTH_VEL + 3], T @ snap.xi_dot)
+        assert np.allclose(truth[L.TRUTH_ACC : L.TRUTH_ACC + 3], T @ snap.xi_ddot, atol=1e-12)
         f_body = snap.R.T @ (snap.xi_ddot + [0.0, 0.0, PARAMS.g])  # specific force, body axes
-        assert np.allclose(obs[0:3], f_body * [1, -1, -1], atol=1e-12)
+        assert np.allclose(truth[L.TRUTH_SF : L.TRUTH_SF + 3], T @ f_body, atol=1e-12)
+        # The quaternion is unit and rotates FRD into NED: its matrix is T R T.
+        qw, qx, qy, qz = truth[L.TRUTH_Q : L.TRUTH_Q + 4]
+        assert qw * qw + qx * qx + qy * qy + qz * qz == pytest.approx(1.0, abs=1e-12)
+        Rq = np.array([
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+            [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+            [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+        ])  # fmt: skip
+        assert np.allclose(Rq, T @ snap.R @ T, atol=1e-9)
     model.reset()  # level, at rest: the accelerometer reads (0, 0, -g) in FRD
-    _observe(model.x, np.zeros(model.x.shape), code, PARAMS.g, obs, R)
-    assert np.array_equal(obs[0:3], [0.0, 0.0, -PARAMS.g])
+    _observe(model.x, np.zeros(model.x.shape), code, PARAMS.g, truth, eta, R)
+    assert np.array_equal(truth[L.TRUTH_SF : L.TRUTH_SF + 3], [0.0, 0.0, -PARAMS.g])
+
+
+def test_seed_children_keep_the_environment_stream_and_give_the_sensors_their_own():
+    """Adding the sensors' child did not change the environment's: old seeds keep their disturbances."""
+    seed = 1234
+    server = SimServer(ServerConfig(instance=free_instance(40), seed=seed))
+    try:
+        (old_env,) = np.random.SeedSequence(seed).spawn(1)
+        expected = np.random.Generator(np.random.PCG64(old_env))
+        expected.standard_normal(5)  # what Environment draws at construction
+        assert server.environment._rng.bit_generator.state == expected.bit_generator.state
+    finally:
+        server.close()
+
+
+def test_motor_failure_follows_px4_instances():
+    off, ok, stuck = mavlink.FAILURE_TYPE_OFF, mavlink.FAILURE_TYPE_OK, mavlink.FAILURE_TYPE_STUCK
+    accepted, denied, unsupported = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
+    assert motor_failure(0, off, 1) == (0b0001, accepted)
+    assert motor_failure(0b0001, off, 3) == (0b0101, accepted)
+    assert motor_failure(0b0101, ok, 1) == (0b0100, accepted)
+    assert motor_failure(0b0100, off, 0) == (0b1111, accepted)  # 0 = all
+    assert motor_failure(0b1111, ok, 0) == (0, accepted)
+    assert motor_failure(0b0010, off, 5) == (0b0010, denied)
+    assert motor_failure(0b0010, stuck, 1) == (0b0010, unsupported)
+
+
+def test_injected_motor_failure_drops_the_vehicle_and_ok_restores_it(sitl_factory):
+    sitl, ap = sitl_factory(12)
+    state = ap.fly(ap.connect(), 5)[-1]
+    state = ap.fly(state, 100, controls=lambda k: (HOVER * 1.05,) * 4)[-1]  # climbing
+    assert state.pos.vz < -0.2
+
+    def command(unit: int, kind: int, instance: int, cmd: int = 420) -> int:
+        ap.acks.clear()
+        ap.send(ap.mav.command_long_encode(ap.inst + 1, 25, cmd, 0, unit, kind, instance, 0, 0, 0, 0))
+        deadline = time.monotonic() + 5.0
+        while not ap.acks and time.monotonic() < deadline:
+            ap.recv(0.05)
+        (ack,) = ap.acks
+        assert (ack.command, ack.target_system, ack.target_component) == (cmd, ap.inst + 1, 1)
+        return ack.result
+
+    motor = mavlink.FAILURE_UNIT_SYSTEM_MOTOR
+    assert command(motor, mavlink.FAILURE_TYPE_OFF, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert command(motor, mavlink.FAILURE_TYPE_GARBAGE, 1) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert command(motor, mavlink.FAILURE_TYPE_OFF, 9) == mavlink.MAV_RESULT_DENIED
+    assert command(mavlink.FAILURE_UNIT_SYSTEM_BATTERY, mavlink.FAILURE_TYPE_OFF, 0) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert command(0, 0, 0, cmd=mavlink.MAV_CMD_DO_SET_SERVO) == mavlink.MAV_RESULT_UNSUPPORTED
+    # Rotor 1 gives no thrust any more: with the same commands the vehicle now sinks and tumbles.
+    states = ap.fly(state, 100, controls=lambda k: (HOVER * 1.05,) * 4)
+    assert states[-1].pos.vz > state.pos.vz + 1.0
+    assert abs(states[-1].att.roll) + abs(states[-1].att.pitch) > 0.1
+    thrust_3 = 3.0 * PARAMS.k * (float(np.float32(HOVER * 1.05)) * PARAMS.w_max) ** 2
+    assert states[0].hsq.zacc * 9.80665e-3 == pytest.approx(-(thrust_3 + PARAMS.Az * state.pos.vz) / PARAMS.m,
+                                                             abs=0.05)  # fmt: skip
+    assert command(motor, mavlink.FAILURE_TYPE_OK, 0) == mavlink.MAV_RESULT_ACCEPTED
+    s = ap.fly(states[-1], 1, controls=lambda k: (HOVER * 1.05,) * 4)[0]
+    w = float(np.float32(HOVER * 1.05)) * PARAMS.w_max
+    # Four rotors again (thrust along body z; the tumbling vehicle's drag adds its part).
+    assert s.hsq.zacc * 9.80665e-3 < -(4.0 * PARAMS.k * w * w) / PARAMS.m + 1.0
+    assert sitl.stop() == 0
+    assert "failure motor type 1 instance 1" in sitl.stderr() and "commands 5" in sitl.stderr().splitlines()[-1]
+
+
+def test_autopilot_link_health_with_a_real_simulator(sitl_factory):
+    """Issue 9: an autopilot busy for 1.5 s is not told that the simulator is lost; a killed SITL is."""
+    from autopilot.mavlink.simlink import SimLink
+
+    sitl, ap = sitl_factory(13)
+    ap.close()  # the autopilot's own link takes over
+    health = []
+    link = SimLink(sitl.inst + 1, 4560 + sitl.inst, w_max=PARAMS.w_max, on_health=health.append)
+    sel = selectors.DefaultSelector()
+    sel.register(link.fileno(), selectors.EVENT_READ)
+
+    def step(busy: float = 0.0) -> int:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            if sel.select(0.05):
+                frame = link.read()
+                if frame is not None:
+                    time.sleep(busy)  # a slow flight step (Numba compiling on arming)
+                    link.answer(frame.t_us, np.zeros(4), armed=False)
+                    link.tick()
+                    return frame.t_us
+            link.tick()
+        raise AssertionError("no state from the SITL")
+
+    try:
+        for _ in range(5):
+            step()
+        step(busy=1.5)
+        t = step()
+        time.sleep(1.5)  # busy between the answer and the next read: the next state waits in the socket
+        link.tick()
+        assert step() == t + PERIOD_US
+        assert health == [True] and link.healthy
+        sitl.kill()
+        last_answer = time.monotonic()
+        while link.healthy and time.monotonic() - last_answer < 5.0:  # the app's loop: read, answer, tick
+            if sel.select(0.02):
+                frame = link.read()
+                if frame is not None:  # sent before the kill
+                    link.answer(frame.t_us, np.zeros(4), armed=False)
+                    last_answer = time.monotonic()
+            link.tick()
+        assert health == [True, False] and 1.0 <= time.monotonic() - last_answer < 1.3
+    finally:
+        sel.close()
+        link.close()

@@ -3,7 +3,7 @@
 Handled here: COMMAND_LONG, COMMAND_INT, SET_MODE (msg 11), SET_POSITION_TARGET_LOCAL_NED
 (offboard setpoints) and FILE_TRANSFER_PROTOCOL (answered with a NAK: this vehicle has no MAVLink
 FTP server, and an immediate NAK makes MAVProxy fall back to PARAM_REQUEST_LIST at once instead
-of after its time-out, research §3.2).
+of after its time-out, docs/ground-stations.md §3.2).
 
 Every command gets exactly one COMMAND_ACK, addressed to the requester:
 - unknown commands: MAV_RESULT_UNSUPPORTED, quickly (MAVSDK and QGC wait for it);
@@ -19,7 +19,7 @@ idempotent: the same command with the same parameters from the same sender withi
 marker). Requests for messages (REQUEST_MESSAGE and its legacy forms) are always executed again:
 a retry usually means the message itself was lost.
 
-Positions (research §2.5, §5.2): NAV_TAKEOFF's param7 is AMSL under the PX4 profile (QGC's
+Positions (docs/ground-stations.md §2.5, §5.2): NAV_TAKEOFF's param7 is AMSL under the PX4 profile (QGC's
 convention; MAVSDK sends NaN = MIS_TAKEOFF_ALT) and relative to home under GENERIC (MAVSDK's
 "standard" takeoff); COMMAND_INT carries its altitude reference in its frame. NaN (float) and
 INT32_MAX (COMMAND_INT x/y; also INT32_MIN, which is what a NaN cast to int32 gives) mean "not
@@ -30,6 +30,7 @@ MAV_RESULT_UNSUPPORTED.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import struct
@@ -84,16 +85,27 @@ _FTP_NAK, _FTP_OPEN_RO, _FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 129,
 _FTP_FILE_OPS = (3, 4, 5, 6, 12, 14, 15)  # list, open RO/RW/WO, create, CRC: "no such file"
 
 
-def statustext(severity: int, text: str, chunk_id: int = 1) -> list[Any]:
+_text_ids = itertools.count(1)
+
+
+def next_text_id() -> int:
+    """A STATUSTEXT id (1..65535) unique in this process for a long while, whichever module sends."""
+    return next(_text_ids) % 0xFFFF + 1
+
+
+def statustext(severity: int, text: str, chunk_id: int | None = None) -> list[Any]:
     """STATUSTEXT message(s) for ``text``: one if it fits in 50 characters, else MAVLink 2 chunks.
 
-    Chunks share ``chunk_id`` (nonzero) and count chunk_seq up; the last is shorter than 50
-    characters (an empty one is added when the text is a multiple of 50), as the spec asks.
+    common.xml STATUSTEXT: ``id`` 0 means the text is complete in one message; a longer text goes
+    in 50-character chunks that share a nonzero ``id`` and count ``chunk_seq`` 0, 1, ...; the last
+    chunk is shorter than 50 characters (NUL-padded on the wire), and an empty one is added when
+    the text is a multiple of 50, so that a receiver always sees where it ends. ``chunk_id`` None
+    takes the next process-wide id (``next_text_id``), so texts from different modules never share one.
     """
     data = text.encode("ascii", errors="replace")
     if len(data) <= STATUSTEXT_LEN:
         return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
-    chunk_id = chunk_id & 0xFFFF or 1
+    chunk_id = (next_text_id() if chunk_id is None else chunk_id) & 0xFFFF or 1
     pieces = [data[i : i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
     if len(pieces[-1]) == STATUSTEXT_LEN:
         pieces.append(b"")
@@ -149,8 +161,14 @@ class CommandProtocol:
         compid: int = 1,
         profile: Profile = Profile.PX4,
         clock: Callable[[], float] = time.monotonic,
+        on_params_reset: Callable[[list[str]], None] | None = None,
     ) -> None:
-        """``flight``: the FlightController (interfaces B); ``telemetry``: has ``set_interval`` and ``request``."""
+        """``flight``: the FlightController (interfaces B); ``telemetry``: has ``set_interval`` and ``request``.
+
+        ``on_params_reset``: called with the names a PREFLIGHT_STORAGE reset changed, to apply them
+        (relay SIM_* to the simulator, new flight settings) and re-send their PARAM_VALUEs.
+        """
+        self._on_params_reset = on_params_reset
         self.flight = flight
         self.store = store
         self.telemetry = telemetry
@@ -180,6 +198,8 @@ class CommandProtocol:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda c, link: self._request(MSG_AUTOPILOT_VERSION, link),
             mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda c, link: self._request(MSG_PROTOCOL_VERSION, link),
             mavlink.MAV_CMD_GET_HOME_POSITION: lambda c, link: self._request(MSG_HOME_POSITION, link),
+            mavlink.MAV_CMD_DO_LAND_START: self._land_start,
+            mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._preflight_storage,
             mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: lambda c, link: CommandResult(
                 UNSUPPORTED, "Reboot/shutdown not supported: restart the autopilot process"
             ),
@@ -251,8 +271,7 @@ class CommandProtocol:
 
     def _text(self, outcome: CommandResult) -> None:
         severity = mavlink.MAV_SEVERITY_INFO if outcome.result == ACCEPTED else mavlink.MAV_SEVERITY_CRITICAL
-        self._text_id = self._text_id % 0xFFFF + 1
-        for m in statustext(severity, outcome.text, self._text_id):
+        for m in statustext(severity, outcome.text):
             self._broadcast(m)
 
     # ------------------------------------------------------------------ commands
@@ -277,8 +296,13 @@ class CommandProtocol:
                 return CommandResult(DENIED, "Takeoff denied: home position not known yet")
             rel -= home.alt
             if rel <= 0.0:
+                # Clearly meant relative (MAVProxy's `takeoff 5`). PX4 would climb to MIS_TAKEOFF_ALT
+                # ("Using minimum takeoff altitude"), not to the height typed; refusing and saying
+                # what to type flies the height the user meant on the next try.
+                meant = f"{home.alt + alt:.1f}".rstrip("0").rstrip(".")
                 return CommandResult(
-                    DENIED, f"Takeoff denied: altitude {alt:.1f} m is AMSL (PX4) and not above home ({home.alt:.1f} m)"
+                    DENIED, f"Takeoff denied: PX4 reads the altitude as AMSL and {alt:g} m is below home "
+                    f"({home.alt:g} m AMSL); for {alt:g} m above home type: takeoff {meant}"
                 )
         limit = self.store.definition("MIS_TAKEOFF_ALT").max  # the same bound as the parameter's
         if rel > limit:
@@ -293,6 +317,43 @@ class CommandProtocol:
         if isinstance(ned, CommandResult):
             return ned
         return self.flight.land((float(ned[0]), float(ned[1])))
+
+    def _land_start(self, cmd: _Cmd, link: Any) -> CommandResult:
+        """MAV_CMD_DO_LAND_START (MAVProxy's `land`): fly the mission's landing sequence, as PX4 does.
+
+        PX4's navigator looks for the DO_LAND_START marker in the mission and starts the mission
+        there (in Mission mode); without one it answers "planned mission landing not available".
+        Here the mission continues at the item after the marker; without one the answer is DENIED
+        and says what to type instead.
+        """
+        mission = getattr(self.flight, "mission", None)
+        items = mission.items if mission is not None else ()
+        marker = next((i for i, it in enumerate(items) if it.command == mavlink.MAV_CMD_DO_LAND_START), None)
+        if marker is None or marker + 1 >= len(items):
+            return CommandResult(
+                DENIED, "Land denied: the mission has no landing sequence (DO_LAND_START); "
+                "type `mode land` to land here or `rtl` to return home"
+            )
+        return self.flight.start_mission(marker + 1)
+
+    def _preflight_storage(self, cmd: _Cmd, link: Any) -> CommandResult:
+        """MAV_CMD_PREFLIGHT_STORAGE: param1 0 read, 1 write, 2 reset to defaults (common.xml, PX4).
+
+        Parameters are saved the moment they change and loaded at start, so read and write have
+        nothing left to do. A reset is refused while armed, as PX4 refuses it: the gains and limits
+        would change in flight.
+        """
+        action = cmd.p1
+        if action in (0.0, 1.0):
+            return CommandResult(ACCEPTED)
+        if action != 2.0:
+            return CommandResult(DENIED, f"Storage: param1 must be 0 (read), 1 (write) or 2 (reset), got {action:g}")
+        if getattr(self.flight, "armed", False):
+            return CommandResult(DENIED, "Parameter reset denied: disarm first")
+        changed = self.store.reset_to_defaults()
+        if self._on_params_reset is not None and changed:
+            self._on_params_reset(changed)
+        return CommandResult(ACCEPTED, f"Parameters reset to defaults ({len(changed)} changed)")
 
     def _mission_start(self, cmd: _Cmd, link: Any) -> CommandResult:
         first = 0.0 if math.isnan(cmd.p1) else cmd.p1

@@ -4,7 +4,7 @@ Upload: MISSION_COUNT -> MISSION_REQUEST_INT 0..n-1 -> items -> MISSION_ACK(ACCE
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT(n, opaque_id) -> one item per request.
 Clear: MISSION_CLEAR_ALL -> MISSION_ACK(ACCEPTED).
 
-The rules ground stations depend on (research/ground-station-interop.md 1.3, 2.6, 3.1, 4):
+The rules ground stations depend on (docs/ground-stations.md 1.3, 2.6, 3.1, 4):
 - Updates are atomic: items are staged and replace the stored mission only when the whole
   upload is accepted; an error or an abandoned upload leaves the stored mission as it was.
 - Each item is validated on receipt and refused with its specific MAV_MISSION_RESULT.

@@ -1,6 +1,6 @@
 """Flight modes on the wire: HEARTBEAT base_mode/custom_mode, SET_MODE and MAV_CMD_DO_SET_MODE.
 
-Two profiles (research/ground-station-interop.md §0, §2.4, §9):
+Two profiles (docs/ground-stations.md §0, §2.4, §9):
 
 ``Profile.PX4`` (HEARTBEAT autopilot MAV_AUTOPILOT_PX4 = 12, the default): custom_mode is PX4's
 ``main_mode << 16 | sub_mode << 24`` (px4_custom_mode.h), the only encoding on which
@@ -26,7 +26,7 @@ target, precision land, orbit, VTOL ...) are refused (decoders return None).
 
 ``Profile.GENERIC`` (MAV_AUTOPILOT_GENERIC = 0): custom_mode is our own small numbering. The
 numbers are those of ArduCopter's equivalent modes, because pymavlink and MAVProxy decode and set
-the custom_mode of a non-PX4 quadrotor with ArduCopter's table (research §0.4, §3.2), so
+the custom_mode of a non-PX4 quadrotor with ArduCopter's table (docs/ground-stations.md §0.4, §3.2), so
 ``mode LOITER`` / ``mode AUTO`` / ``mode RTL`` / ``mode LAND`` / ``mode GUIDED`` in MAVProxy mean
 Hold / Mission / Return / Land / Offboard and its display agrees. ArduCopter has no take-off mode:
 TAKEOFF is 100. (MAVSDK decodes PX4 numbers whatever the autopilot says, so under GENERIC its mode

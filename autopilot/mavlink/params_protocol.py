@@ -14,7 +14,7 @@
 Value encoding: under ``Profile.PX4`` an INT32 value travels bytewise in the float
 (``struct`` int32 -> float32), which is what QGC, MAVSDK and, for a PX4 heartbeat, MAVProxy
 decode; under ``Profile.GENERIC`` it is the float's value (C cast), the only encoding every
-tool reads the same way under a non-PX4 heartbeat (research §5.1). Incoming PARAM_SET values
+tool reads the same way under a non-PX4 heartbeat (docs/ground-stations.md §5.1). Incoming PARAM_SET values
 are decoded by the message's own param_type with the same rule.
 
 Requests are accepted when addressed to our system (or 0, broadcast) and to our component

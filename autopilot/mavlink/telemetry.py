@@ -1,10 +1,10 @@
 """Telemetry: the vehicle's message streams, scheduled on simulated time, and one-shot requests.
 
-Streams and their default rates (research/ground-station-interop.md §9.1, about PX4's normal
+Streams and their default rates (docs/ground-stations.md §9.1, about PX4's normal
 link): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, ATTITUDE 20 Hz, LOCAL_POSITION_NED 10 Hz,
 GLOBAL_POSITION_INT 10 Hz, GPS_RAW_INT 5 Hz, HOME_POSITION 0.5 Hz, EXTENDED_SYS_STATE 2 Hz,
 VFR_HUD 4 Hz, MISSION_CURRENT 1 Hz, BATTERY_STATUS 1 Hz, POSITION_TARGET_LOCAL_NED 10 Hz (only
-in offboard). SYSTEM_TIME can be switched on with MAV_CMD_SET_MESSAGE_INTERVAL.
+in offboard), ATTITUDE_QUATERNION 10 Hz, HIGHRES_IMU 5 Hz, SCALED_PRESSURE 1 Hz, ESTIMATOR_STATUS 1 Hz. SYSTEM_TIME can be switched on with MAV_CMD_SET_MESSAGE_INTERVAL.
 
 A stream with interval T fires at the first control step at or after each multiple of T of
 simulated time, so the telemetry of a flight is the same message for message at any speed-up
@@ -18,11 +18,18 @@ Ground stations must not lose the vehicle when the simulator stalls or is gone: 
 sends HEARTBEAT and SYS_STATUS on the wall clock, once a second, while no state is arriving
 (and at least every 2 s when the simulation runs slower than real time).
 
-Health (SYS_STATUS, MAVSDK's ``telemetry.health()``, research §2.7): the sensors, the
-controllers and the motor outputs are present and enabled always; they are reported healthy
-while states arrive from the simulator; GPS is healthy once the home position (the simulator's
-GPS_GLOBAL_ORIGIN) is known too; PREARM_CHECK ("ready to arm") needs both. So MAVSDK's health
-checks pass when the vehicle can fly, not before.
+What the messages say comes from where a real vehicle's would: ATTITUDE, ATTITUDE_QUATERNION,
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT and VFR_HUD from the estimate the flight code flies on;
+GPS_RAW_INT from the GPS receiver's newest sample (not from the estimate, not from truth);
+HIGHRES_IMU and SCALED_PRESSURE from the sensors; ESTIMATOR_STATUS from the filter.
+
+Health (SYS_STATUS, MAVSDK's ``telemetry.health()``, docs/ground-stations.md): the sensors, the
+controllers and the motor outputs are present and enabled always. Each sensor's health bit is
+its own (``autopilot.estimation.sensor_health``: fresh, plausible data; GPS: a 3D fix); AHRS is
+healthy while the filter's attitude is valid, XY position control while its horizontal position
+is; the controllers' bits need the simulator link; PREARM_CHECK ("ready to arm") is set exactly
+when the pre-arm checks pass (home known, every sensor healthy, the estimate converged). So
+MAVSDK's health checks pass when the vehicle can fly, not before, and a failed sensor shows.
 
 Battery (a model for displays, not physics): a 4-cell LiPo. Remaining charge falls linearly with
 armed flight time, 100 % -> 0 % over ``BatteryModel.drain_time`` (600 s of simulated time), but
@@ -38,18 +45,42 @@ import math
 import struct
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.estimation.sensor_health import ALL_BITS as _SENSOR_BITS
 from autopilot.flight import FlightMode
 from autopilot.mavlink.commands import statustext
 from autopilot.mavlink.mission_protocol import MissionCurrentMessage
 from autopilot.mavlink.modes import Profile, encode
 from quadcore.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
+from quadcore.wire.sim_layout import (
+    GPS_ALT, GPS_COG, GPS_EPH, GPS_EPV, GPS_FIX, GPS_LAT, GPS_LON, GPS_SATS, GPS_SPEED, SENSOR_ACC, SENSOR_FIELDS,
+    SENSOR_PALT, SENSOR_PRESS, SENSOR_TEMP,
+)  # fmt: skip
+
+
+class NavView(Protocol):
+    """What telemetry reads of the estimate source (``autopilot.estimation.source.EstimateSource``)."""
+
+    sensors: np.ndarray | None
+    gps: np.ndarray | None
+    gps_t_us: int
+    quaternion: np.ndarray
+    health: Any
+    flies_on_truth: bool
+    position_valid: bool
+
+    @property
+    def status(self) -> Any: ...
+
+    def prearm_failure(self) -> str: ...
 
 M = mavlink
+GPS_STALE_US = 1_000_000
+"""A GPS sample older than this (simulated us) is no fix any more in GPS_RAW_INT."""
 UINT16_MAX = 0xFFFF
 INT16_MAX = 0x7FFF
 
@@ -75,11 +106,12 @@ SENSORS_PRESENT = (
     | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
 )  # fmt: skip
-"""SYS_STATUS present = enabled bits (304151599, research §9.1)."""
-_GPS = M.MAV_SYS_STATUS_SENSOR_GPS
+"""SYS_STATUS present = enabled bits (304151599, docs/ground-stations.md §9.1)."""
 _PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
+_AHRS = M.MAV_SYS_STATUS_AHRS
+_XY = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _ALWAYS_HEALTHY = M.MAV_SYS_STATUS_SENSOR_BATTERY
-_NEEDS_SIM = SENSORS_PRESENT & ~(_GPS | _PREARM | _ALWAYS_HEALTHY)
+_NEEDS_SIM = SENSORS_PRESENT & ~(_SENSOR_BITS | _AHRS | _XY | _PREARM | _ALWAYS_HEALTHY)
 _NO_FENCE_BREACH = M.MAV_SYS_STATUS_GEOFENCE
 """Health only (no fence is present or enabled): MAVProxy's fence module reads a clear health bit as a breach."""
 
@@ -101,6 +133,10 @@ _ID = {
     "BATTERY_STATUS": M.MAVLINK_MSG_ID_BATTERY_STATUS,
     "HOME_POSITION": M.MAVLINK_MSG_ID_HOME_POSITION,
     "EXTENDED_SYS_STATE": M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "ATTITUDE_QUATERNION": M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "HIGHRES_IMU": M.MAVLINK_MSG_ID_HIGHRES_IMU,
+    "SCALED_PRESSURE": M.MAVLINK_MSG_ID_SCALED_PRESSURE,
+    "ESTIMATOR_STATUS": M.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
 }
 
 DEFAULT_INTERVALS_US: dict[int, int] = {
@@ -117,6 +153,10 @@ DEFAULT_INTERVALS_US: dict[int, int] = {
     _ID["BATTERY_STATUS"]: 1_000_000,
     _ID["POSITION_TARGET_LOCAL_NED"]: 100_000,
     _ID["SYSTEM_TIME"]: -1,
+    _ID["ATTITUDE_QUATERNION"]: 100_000,
+    _ID["HIGHRES_IMU"]: 200_000,
+    _ID["SCALED_PRESSURE"]: 1_000_000,
+    _ID["ESTIMATOR_STATUS"]: 1_000_000,
 }
 """Default stream interval of every message that can stream, us of simulated time (-1 = off)."""
 
@@ -194,12 +234,16 @@ class Telemetry:
         *,
         sim_healthy: Callable[[], bool] = lambda: True,
         mission: Callable[[], Any] = lambda: None,
+        nav: NavView | None = None,
         battery: BatteryModel | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """``flight`` is the FlightController (its state is read, never changed); ``broadcast(msg)``
         goes to every ground-station link, ``send(msg, link)`` to one. ``sim_healthy()`` tells if
-        states are arriving, ``mission()`` returns the stored Mission (or None). ``clock`` is wall time.
+        states are arriving, ``mission()`` returns the stored Mission (or None). ``nav`` is the
+        estimate source (sensors, GPS receiver, filter status); without one (unit tests of the
+        scheduling) the sensor messages are not sent and sensor health follows the simulator link.
+        ``clock`` is wall time.
         """
         self.flight = flight
         self._broadcast = broadcast
@@ -209,6 +253,7 @@ class Telemetry:
         self.profile = profile
         self._sim_healthy = sim_healthy
         self._mission = mission
+        self.nav = nav
         self.battery = battery or BatteryModel()
         self._clock = clock
         builders: dict[int, Callable[[], Any]] = {
@@ -225,6 +270,10 @@ class Telemetry:
             _ID["BATTERY_STATUS"]: self.battery_status,
             _ID["HOME_POSITION"]: self.home_position,
             _ID["EXTENDED_SYS_STATE"]: self.extended_sys_state,
+            _ID["ATTITUDE_QUATERNION"]: self.attitude_quaternion,
+            _ID["HIGHRES_IMU"]: self.highres_imu,
+            _ID["SCALED_PRESSURE"]: self.scaled_pressure,
+            _ID["ESTIMATOR_STATUS"]: self.estimator_status,
         }
         self._streams = {mid: _Stream(mid, DEFAULT_INTERVALS_US[mid], 0, b) for mid, b in builders.items()}
         self._active = [s for s in self._streams.values() if s.interval_us > 0]
@@ -413,10 +462,21 @@ class Telemetry:
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
         health = _ALWAYS_HEALTHY | _NO_FENCE_BREACH
-        if self._sim_healthy():
-            health |= _NEEDS_SIM
-            if self.flight.home is not None:
-                health |= _GPS | _PREARM
+        if not self._sim_healthy():
+            return health
+        health |= _NEEDS_SIM
+        nav = self.nav
+        if nav is None:  # no sensors to judge: healthy while states flow
+            health |= _SENSOR_BITS | _AHRS | _XY
+            return health | (_PREARM if self.flight.home is not None else 0)
+        health |= nav.health.bits
+        status = nav.status
+        if nav.flies_on_truth or status.attitude_valid:
+            health |= _AHRS
+        if nav.position_valid:
+            health |= _XY
+        if self.flight.home is not None and not nav.prearm_failure():
+            health |= _PREARM
         return health
 
     def sys_status(self) -> Any:
@@ -474,20 +534,57 @@ class Telemetry:
         )  # fmt: skip
 
     def gps_raw_int(self) -> Any:
-        est = self.flight.estimate
-        if est is None:
-            return None
-        geo = self._geodetic()
-        if geo is None:
-            return M.MAVLink_gps_raw_int_message(max(self.t_us, 0), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0,
-                                                 UINT16_MAX, UINT16_MAX, 0, UINT16_MAX, 0)  # fmt: skip
-        vn, ve, _ = ned_from_model(est.xi_dot)
-        speed = math.hypot(vn, ve)
-        cog = _cdeg(math.degrees(math.atan2(ve, vn)) % 360.0) if speed >= 0.1 else UINT16_MAX
-        fix = M.GPS_FIX_TYPE_3D_FIX if self._sim_healthy() else M.GPS_FIX_TYPE_NO_FIX
+        """The receiver's newest sample as it reported it (fix type, satellites, eph/epv)."""
+        nav = self.nav
+        gps = None if nav is None else nav.gps
+        if gps is None or (self.t_us - nav.gps_t_us) > GPS_STALE_US or gps[GPS_FIX] < M.GPS_FIX_TYPE_2D_FIX:
+            fix = M.GPS_FIX_TYPE_NO_GPS if gps is None else M.GPS_FIX_TYPE_NO_FIX
+            sats = 0 if gps is None else int(gps[GPS_SATS])
+            return M.MAVLink_gps_raw_int_message(max(self.t_us, 0), fix, 0, 0, 0, UINT16_MAX, UINT16_MAX, 0,
+                                                 UINT16_MAX, sats)  # fmt: skip
+        speed = float(gps[GPS_SPEED])
+        cog = _cdeg(float(gps[GPS_COG]) % 360.0) if speed >= 0.1 else UINT16_MAX
+        eph, epv = float(gps[GPS_EPH]), float(gps[GPS_EPV])
         return M.MAVLink_gps_raw_int_message(
-            self.t_us, fix, _deg_e7(geo[0]), _deg_e7(geo[1]), int(round(geo[2] * 1000)), 100, 100,
-            min(int(round(speed * 100)), UINT16_MAX - 1), cog, 12, 0, 300, 500, 100, 0, 0,
+            nav.gps_t_us, int(gps[GPS_FIX]), _deg_e7(gps[GPS_LAT]), _deg_e7(gps[GPS_LON]),
+            int(round(gps[GPS_ALT] * 1000)), _dop(eph), _dop(epv), min(int(round(speed * 100)), UINT16_MAX - 1),
+            cog, int(gps[GPS_SATS]), 0, int(round(eph * 1000)), int(round(epv * 1000)), 100, 0, 0,
+        )  # fmt: skip
+
+    def attitude_quaternion(self) -> Any:
+        est, nav = self.flight.estimate, self.nav
+        if est is None or nav is None:
+            return None
+        w, x, y, z = (float(v) for v in nav.quaternion)
+        p, q, r = frd_from_body(est.nu)
+        return M.MAVLink_attitude_quaternion_message(self._boot_ms(), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+
+    def highres_imu(self) -> Any:
+        nav = self.nav
+        s = None if nav is None else nav.sensors
+        if s is None:
+            return None
+        return M.MAVLink_highres_imu_message(
+            max(self.t_us, 0), *(float(v) for v in s[SENSOR_ACC:SENSOR_ACC + 9]), float(s[SENSOR_PRESS]), 0.0,
+            float(s[SENSOR_PALT]), float(s[SENSOR_TEMP]), int(s[SENSOR_FIELDS]) & 0xFFFF, 0,
+        )  # fmt: skip
+
+    def scaled_pressure(self) -> Any:
+        nav = self.nav
+        s = None if nav is None else nav.sensors
+        if s is None:
+            return None
+        return M.MAVLink_scaled_pressure_message(self._boot_ms(), float(s[SENSOR_PRESS]), 0.0,
+                                                 int(round(float(s[SENSOR_TEMP]) * 100)), 0)  # fmt: skip
+
+    def estimator_status(self) -> Any:
+        nav = self.nav
+        if nav is None or self.t_us < 0:
+            return None
+        st = nav.status
+        return M.MAVLink_estimator_status_message(
+            self.t_us, int(st.flags), float(st.vel_ratio), float(st.pos_horiz_ratio), float(st.pos_vert_ratio),
+            float(st.mag_ratio), 0.0, 0.0, _finite(st.pos_horiz_accuracy), _finite(st.pos_vert_accuracy),
         )  # fmt: skip
 
     def vfr_hud(self) -> Any:
@@ -634,6 +731,15 @@ class LocalGeodetic:
         s_lat, c_lat = math.sin(lat), math.cos(lat)
         alt = p * c_lat + z * s_lat - _WGS84_A * math.sqrt(1.0 - _WGS84_E2 * s_lat * s_lat)
         return math.degrees(lat), math.degrees(math.atan2(y, x)), alt
+
+
+def _dop(sigma_m: float) -> int:
+    """GPS_RAW_INT eph/epv (a dilution of precision x 100) from a 1-sigma error in m, as PX4 fills it."""
+    return min(int(round(sigma_m * 100)), UINT16_MAX - 1) if math.isfinite(sigma_m) else UINT16_MAX
+
+
+def _finite(x: float, cap: float = 1e6) -> float:
+    return min(float(x), cap) if math.isfinite(x) else cap
 
 
 def _deg_e7(deg: float) -> int:

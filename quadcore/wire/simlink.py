@@ -1,74 +1,182 @@
-"""MAVLink on the simulator link (interfaces A): the SITL's datagrams out, the autopilot's messages in.
+"""MAVLink on the simulator link (interfaces A): the one codec of both ends, no sockets.
 
-Pure encoding and decoding, no sockets. Message definitions (payload layout,
-CRC extra, ids) come from pymavlink's generated MAVLink 2 ``common`` dialect.
-The per-period datagram is framed here directly from those definitions rather
-than through ``MAVLink_message.pack``: the hot loop runs at 250 Hz and
-pymavlink's generic path costs ~13 us for the three state messages (a new
-header object, a Python zero-stripping loop and a CRC object per message),
-``quadcore.wire.fastmav.Framer`` ~2 us, and the compiled ``_frame_state`` below (the
-same bytes: payload, MAVLink 2 truncation, X.25 CRC) well under 1 us.
-``tests/test_sitl_server.py`` checks that the bytes are identical to
-pymavlink's. Likewise a datagram that is exactly one unsigned
-HIL_ACTUATOR_CONTROLS frame is decoded on a fast path; anything else goes
-through pymavlink's parser.
+The SITL's datagram of every control period carries PX4's simulator message set:
 
-Field frames and units are MAVLink's (NED, FRD, SI); converting from the
-model frame is the caller's job (``quadcore.frames``).
+- HIL_SENSOR: accelerometer, gyroscope, magnetometer, barometer and ``fields_updated``, from the
+  SENSOR vector (``quadcore.wire.sim_layout``);
+- HIL_STATE_QUATERNION: the ground truth (attitude quaternion, body rates, lat/lon/alt, velocity
+  in cm/s, specific force in mG);
+- ATTITUDE and LOCAL_POSITION_NED: the same truth as floats, for viewers, tests and the
+  autopilot's fly-on-truth mode;
+- HIL_GPS, in the periods in which the simulated receiver outputs a fix (the GPS vector).
+
+At 1 Hz HEARTBEAT + GPS_GLOBAL_ORIGIN follow in a datagram of their own, and PARAM_VALUE and
+COMMAND_ACK (the answer to a relayed MAV_CMD_INJECT_FAILURE) when there is something to say.
+The autopilot answers each period with HIL_ACTUATOR_CONTROLS (lockstep) and relays PARAM_SET,
+PARAM_REQUEST_READ/LIST and COMMAND_LONG.
+
+Both per-period directions are framed and parsed by compiled code written from pymavlink's
+generated MAVLink 2 ``common`` definitions (payload layout, CRC extra, id), not through
+``MAVLink_message.pack`` / ``parse_buffer``: pymavlink's generic path costs 4-7 us per message
+and the whole lockstep budget of both processes is ~100 us per period. Bytes are written and
+read explicitly little-endian, so the compiled path is the only one on any machine.
+``tests/test_simlink_codec.py`` checks every message type byte for byte against pymavlink and
+the decoder against pymavlink's parser.
+
+Field frames and units are MAVLink's (NED, FRD, SI except where a field says otherwise);
+converting from the model frame is the caller's job (``quadcore.frames``).
 """
 
 from __future__ import annotations
 
-import sys
+import math
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence, Union
+from typing import NamedTuple, Union
 
 import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
+from quadcore.frames import DEFAULT_HOME, GeoOrigin
+from quadcore.wire import sim_layout as L
 from quadcore.wire.fastmav import Framer, crc16, x25_accumulate
-from quadcore.frames import GeoOrigin
 from quadcore.wire.ports import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - re-exported for the two ends
 
-IMU_FIELDS_UPDATED = 0x3F
-"""HIGHRES_IMU.fields_updated: accelerometer and gyroscope x, y, z."""
 PARAM_ID_LEN = 16
+MG = 9.80665e-3
+"""m/s^2 per mG (milli standard gravity), the unit of HIL_STATE_QUATERNION's accelerations."""
+UINT16_UNKNOWN = 0xFFFF
+"""HIL_GPS eph/epv/vel/cog value for 'unknown' (the MAVLink spec's UINT16_MAX)."""
+WGS84_A = 6378137.0
+"""WGS-84 semi-major axis, m."""
+WGS84_E2 = 6.69437999014e-3
+"""WGS-84 first eccentricity squared."""
 
-_IMU = Framer(mavlink.MAVLink_highres_imu_message)
-_ATTITUDE = Framer(mavlink.MAVLink_attitude_message)
-_LOCAL_POS = Framer(mavlink.MAVLink_local_position_ned_message)
 _HEARTBEAT = Framer(mavlink.MAVLink_heartbeat_message)
 _ORIGIN = Framer(mavlink.MAVLink_gps_global_origin_message)
 _PARAM_VALUE = Framer(mavlink.MAVLink_param_value_message)
+_COMMAND_ACK = Framer(mavlink.MAVLink_command_ack_message)
 
-# ---------------------------------------------------------------- the state datagram, compiled
-
-STATE_VALUES = 15
-"""Floats LinkEncoder.state takes (see there)."""
-_FLT_MAX = float(np.finfo(np.float32).max)
-_IMU_CLS = mavlink.MAVLink_highres_imu_message
-_ATT_CLS = mavlink.MAVLink_attitude_message
-_POS_CLS = mavlink.MAVLink_local_position_ned_message
-# _frame_state writes these wire layouts (pymavlink's ordered_fieldnames / struct formats) by hand.
+_SENS = mavlink.MAVLink_hil_sensor_message
+_HSQ = mavlink.MAVLink_hil_state_quaternion_message
+_ATT = mavlink.MAVLink_attitude_message
+_LPOS = mavlink.MAVLink_local_position_ned_message
+_GPS = mavlink.MAVLink_hil_gps_message
+# The compiled framer and parser write and read these wire layouts (pymavlink's struct formats and
+# ordered_fieldnames) at hand-written offsets: refuse to load if pymavlink's definitions move.
 _WIRE = {
-    _IMU_CLS: ("<Q" + "f" * 13 + "HB", ["time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag",
-                                       "zmag", "abs_pressure", "diff_pressure", "pressure_alt", "temperature",
-                                       "fields_updated", "id"]),
-    _ATT_CLS: ("<I" + "f" * 6, ["time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"]),
-    _POS_CLS: ("<I" + "f" * 6, ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]),
+    _SENS: ("<QfffffffffffffIB", ["time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag",
+                                  "zmag", "abs_pressure", "diff_pressure", "pressure_alt", "temperature",
+                                  "fields_updated", "id"]),
+    _HSQ: ("<Q4ffffiiihhhHHhhh", ["time_usec", "attitude_quaternion", "rollspeed", "pitchspeed", "yawspeed", "lat",
+                                   "lon", "alt", "vx", "vy", "vz", "ind_airspeed", "true_airspeed", "xacc", "yacc",
+                                   "zacc"]),
+    _ATT: ("<Iffffff", ["time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"]),
+    _LPOS: ("<Iffffff", ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]),
+    _GPS: ("<QiiiHHHhhhHBBBH", ["time_usec", "lat", "lon", "alt", "eph", "epv", "vel", "vn", "ve", "vd", "cog",
+                                "fix_type", "satellites_visible", "id", "yaw"]),
 }  # fmt: skip
 for _cls, (_fmt, _names) in _WIRE.items():
     if (_cls.unpacker.format, list(_cls.ordered_fieldnames)) != (_fmt, _names):
         raise ImportError(f"quadcore.wire.simlink frames {_cls.msgname} as {_fmt} {_names}; pymavlink now says "
                           f"{_cls.unpacker.format} {_cls.ordered_fieldnames}")  # fmt: skip
 del _cls, _fmt, _names
-_IMU_ID, _IMU_CRC_EXTRA, _IMU_SIZE = _IMU_CLS.id, _IMU_CLS.crc_extra, _IMU_CLS.unpacker.size
-_ATT_ID, _ATT_CRC_EXTRA, _ATT_SIZE = _ATT_CLS.id, _ATT_CLS.crc_extra, _ATT_CLS.unpacker.size
-_POS_ID, _POS_CRC_EXTRA, _POS_SIZE = _POS_CLS.id, _POS_CLS.crc_extra, _POS_CLS.unpacker.size
-_STATE_MAX_LEN = 3 * 12 + _IMU_SIZE + _ATT_SIZE + _POS_SIZE  # three frames, untruncated
-# The payloads are staged through typed views of one scratch buffer: native byte order must be MAVLink's.
-_COMPILED_STATE = sys.byteorder == "little"
+_SENS_ID, _SENS_CRC, _SENS_SIZE = _SENS.id, _SENS.crc_extra, _SENS.unpacker.size  # 107, 65 bytes
+_HSQ_ID, _HSQ_CRC, _HSQ_SIZE = _HSQ.id, _HSQ.crc_extra, _HSQ.unpacker.size  # 115, 64
+_ATT_ID, _ATT_CRC, _ATT_SIZE = _ATT.id, _ATT.crc_extra, _ATT.unpacker.size  # 30, 28
+_LPOS_ID, _LPOS_CRC, _LPOS_SIZE = _LPOS.id, _LPOS.crc_extra, _LPOS.unpacker.size  # 32, 28
+_GPS_ID, _GPS_CRC, _GPS_SIZE = _GPS.id, _GPS.crc_extra, _GPS.unpacker.size  # 113, 39
+PERIOD_MAX_LEN = 5 * 12 + _SENS_SIZE + _HSQ_SIZE + _ATT_SIZE + _LPOS_SIZE + _GPS_SIZE
+"""Longest per-period datagram: five frames, untruncated (284 bytes)."""
+_FLT_MAX = float(np.finfo(np.float32).max)
+
+# ---------------------------------------------------------------- the values of one period
+
+
+class SimFrame(NamedTuple):
+    """One control period as the autopilot receives it (layouts: quadcore.wire.sim_layout)."""
+
+    t_us: int
+    """Simulated time, us (HIL_SENSOR.time_usec): the stamp the HIL_ACTUATOR_CONTROLS answer repeats."""
+    sensors: np.ndarray
+    """SENSOR vector (HIL_SENSOR, float32 widened to float64; SENSOR_FIELDS = fields_updated)."""
+    gps: np.ndarray | None
+    """GPS vector when a HIL_GPS came in this period's datagram, else None."""
+    truth: np.ndarray
+    """TRUTH vector: ATTITUDE and LOCAL_POSITION_NED floats, HIL_STATE_QUATERNION's quaternion and
+    specific force (mG resolution); TRUTH_ACC = R(roll, pitch, yaw) TRUTH_SF + (0, 0, g) with the
+    decoder's g."""
+
+
+# ---------------------------------------------------------------- compiled byte helpers (little-endian)
+
+
+@njit(cache=True, inline="always")
+def _put_u16(b, at, v):
+    b[at] = v & 0xFF
+    b[at + 1] = (v >> 8) & 0xFF
+
+
+@njit(cache=True, inline="always")
+def _put_u32(b, at, v):
+    b[at] = v & 0xFF
+    b[at + 1] = (v >> 8) & 0xFF
+    b[at + 2] = (v >> 16) & 0xFF
+    b[at + 3] = (v >> 24) & 0xFF
+
+
+@njit(cache=True, inline="always")
+def _put_u64(b, at, v):
+    for i in range(8):
+        b[at + i] = (v >> (8 * i)) & 0xFF
+
+
+@njit(cache=True, inline="always")
+def _put_f32(b, at, x, cell):
+    """x rounded to float32 (round to nearest, as struct's "f"; beyond its range: +-inf) at b[at:]."""
+    cell.view(np.float32)[0] = x
+    _put_u32(b, at, np.int64(cell[0]))
+
+
+@njit(cache=True, inline="always")
+def _get_u16(b, at):
+    return np.int64(b[at]) | (np.int64(b[at + 1]) << 8)
+
+
+@njit(cache=True, inline="always")
+def _get_u32(b, at):
+    return np.int64(b[at]) | (np.int64(b[at + 1]) << 8) | (np.int64(b[at + 2]) << 16) | (np.int64(b[at + 3]) << 24)
+
+
+@njit(cache=True, inline="always")
+def _get_i16(b, at):
+    v = _get_u16(b, at)
+    return v - 65536 if v >= 32768 else v
+
+
+@njit(cache=True, inline="always")
+def _get_i32(b, at):
+    v = _get_u32(b, at)
+    return v - 4294967296 if v >= 2147483648 else v
+
+
+@njit(cache=True, inline="always")
+def _get_f32(b, at, cell):
+    """The float32 at b[at:], widened exactly to float64."""
+    cell[0] = np.uint32(_get_u32(b, at))
+    return np.float64(cell.view(np.float32)[0])
+
+
+@njit(cache=True, inline="always")
+def _to_int(x, lo, hi, nan_value):
+    """x rounded half up to an integer and clamped to [lo, hi]; NaN gives nan_value."""
+    if x != x:
+        return nan_value
+    if x <= lo:
+        return lo
+    if x >= hi:
+        return hi
+    return np.int64(math.floor(x + 0.5))
 
 
 @njit(cache=True, error_model="numpy")
@@ -98,88 +206,159 @@ def _put_frame(out, at, payload, size, seq, sysid, compid, msgid, crc_extra):
     return end + 2
 
 
-@njit(cache=True, error_model="numpy")
-def _frame_state(out, scratch, seq, sysid, compid, time_usec, v):
-    """LinkEncoder.state's three frames into out (seq, seq + 1, seq + 2); returns their length.
+# ---------------------------------------------------------------- geodesy (truth lat/lon/alt)
 
-    Returns -1, writing nothing, when a field cannot be represented (a value beyond float32,
-    not finite, a negative time): the caller then frames it with struct, which raises as before.
+
+def geodetic_constants(origin: GeoOrigin) -> np.ndarray:
+    """What _geodetic needs of the origin: sin/cos of its latitude and longitude, its ECEF position."""
+    lat0, lon0 = math.radians(origin.lat), math.radians(origin.lon)
+    sl, cl, so, co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+    n0 = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+    return np.array([sl, cl, so, co, (n0 + origin.alt) * cl * co, (n0 + origin.alt) * cl * so,
+                     (n0 * (1.0 - WGS84_E2) + origin.alt) * sl])  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _geodetic(geo, n, e, d):
+    """(lat deg, lon deg, alt m) of NED (n, e, d) about the origin of ``geo`` (geodetic_constants), WGS-84.
+
+    Exact: NED -> ECEF, then Bowring's iteration to 1e-13 rad, as pymap3d.ned2geodetic (to ~1e-10 deg).
     """
-    if time_usec < 0:
-        return -1
-    for i in range(STATE_VALUES):
-        if not abs(v[i]) <= _FLT_MAX:
-            return -1
+    sl, cl, so, co = geo[0], geo[1], geo[2], geo[3]
+    x = geo[4] - sl * co * n - so * e - cl * co * d
+    y = geo[5] - sl * so * n + co * e - cl * so * d
+    z = geo[6] + cl * n - sl * d
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1.0 - WGS84_E2))
+    for _ in range(10):
+        s = math.sin(lat)
+        nn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * s * s)
+        new = math.atan2(z + WGS84_E2 * nn * s, p)
+        done = abs(new - lat) < 1e-13
+        lat = new
+        if done:
+            break
+    s, c = math.sin(lat), math.cos(lat)
+    alt = p * c + z * s - WGS84_A * math.sqrt(1.0 - WGS84_E2 * s * s)
+    return math.degrees(lat), math.degrees(math.atan2(y, x)), alt
+
+
+# ---------------------------------------------------------------- the SITL's end: framing
+
+
+@njit(cache=True, error_model="numpy")
+def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, gps, has_gps, geo):
+    """The per-period frames into out (sequence numbers seq, seq + 1, ...); returns (length, frames).
+
+    Floats are rounded to float32 (non-finite ones pass as they are); integers are rounded half up
+    and clamped to their field's range; ints of a NaN are 0 (eph/epv/vel/cog: UINT16_MAX, unknown).
+    """
     ms = (time_usec // 1000) & 0xFFFFFFFF
-    u64, u32 = scratch.view(np.uint64), scratch.view(np.uint32)
-    u16, f32 = scratch.view(np.uint16), scratch.view(np.float32)
-    # HIGHRES_IMU: time_usec, specific force, rates, 7 unused floats, fields_updated, id.
-    scratch[:] = 0
-    u64[0] = time_usec
-    for i in range(6):
-        f32[2 + i] = v[i]  # float64 -> float32 rounds to nearest, as struct's "f"
-    u16[30] = IMU_FIELDS_UPDATED
-    at = _put_frame(out, 0, scratch, _IMU_SIZE, seq, sysid, compid, _IMU_ID, _IMU_CRC_EXTRA)
-    # ATTITUDE: time_boot_ms, roll, pitch, yaw, then the body rates.
-    u32[0] = ms
+    # HIL_SENSOR "<Q13fIB": time_usec, acc, gyro, mag, abs_pressure, diff_pressure, pressure_alt,
+    # temperature, fields_updated, id.
+    p[:] = 0
+    _put_u64(p, 0, time_usec)
+    for i in range(9):
+        _put_f32(p, 8 + 4 * i, sensors[L.SENSOR_ACC + i], cell)  # ACC, GYRO, MAG are consecutive
+    _put_f32(p, 44, sensors[L.SENSOR_PRESS], cell)
+    _put_f32(p, 52, sensors[L.SENSOR_PALT], cell)
+    _put_f32(p, 56, sensors[L.SENSOR_TEMP], cell)
+    _put_u32(p, 60, _to_int(sensors[L.SENSOR_FIELDS], 0, 0xFFFFFFFF, 0))
+    at = _put_frame(out, 0, p, _SENS_SIZE, seq, sysid, compid, _SENS_ID, _SENS_CRC)
+    # HIL_STATE_QUATERNION "<Q4ffffiiihhhHHhhh": time_usec, q, rates, lat, lon, alt (mm), velocity
+    # (cm/s), ind/true airspeed (0: not simulated), specific force (mG).
+    p[:] = 0
+    _put_u64(p, 0, time_usec)
+    for i in range(4):
+        _put_f32(p, 8 + 4 * i, truth[L.TRUTH_Q + i], cell)
     for i in range(3):
-        f32[1 + i] = v[6 + i]
-        f32[4 + i] = v[3 + i]
-    at = _put_frame(out, at, scratch, _ATT_SIZE, (seq + 1) & 0xFF, sysid, compid, _ATT_ID, _ATT_CRC_EXTRA)
-    # LOCAL_POSITION_NED: time_boot_ms, position, velocity.
-    u32[0] = ms
-    for i in range(6):
-        f32[1 + i] = v[9 + i]
-    return _put_frame(out, at, scratch, _POS_SIZE, (seq + 2) & 0xFF, sysid, compid, _POS_ID, _POS_CRC_EXTRA)
+        _put_f32(p, 24 + 4 * i, truth[L.TRUTH_RATE + i], cell)
+    lat, lon, alt = _geodetic(geo, truth[L.TRUTH_POS], truth[L.TRUTH_POS + 1], truth[L.TRUTH_POS + 2])
+    _put_u32(p, 36, _to_int(lat * 1e7, -900000000, 900000000, 0))
+    _put_u32(p, 40, _to_int(lon * 1e7, -1800000000, 1800000000, 0))
+    _put_u32(p, 44, _to_int(alt * 1000.0, -2147483648, 2147483647, 0))
+    for i in range(3):
+        _put_u16(p, 48 + 2 * i, _to_int(truth[L.TRUTH_VEL + i] * 100.0, -32768, 32767, 0))
+        _put_u16(p, 58 + 2 * i, _to_int(truth[L.TRUTH_SF + i] / MG, -32768, 32767, 0))
+    at = _put_frame(out, at, p, _HSQ_SIZE, (seq + 1) & 0xFF, sysid, compid, _HSQ_ID, _HSQ_CRC)
+    # ATTITUDE "<I6f": time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed.
+    p[:] = 0
+    _put_u32(p, 0, ms)
+    for i in range(3):
+        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_EULER + i], cell)
+        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_RATE + i], cell)
+    at = _put_frame(out, at, p, _ATT_SIZE, (seq + 2) & 0xFF, sysid, compid, _ATT_ID, _ATT_CRC)
+    # LOCAL_POSITION_NED "<I6f": time_boot_ms, position, velocity.
+    p[:] = 0
+    _put_u32(p, 0, ms)
+    for i in range(3):
+        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_POS + i], cell)
+        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_VEL + i], cell)
+    at = _put_frame(out, at, p, _LPOS_SIZE, (seq + 3) & 0xFF, sysid, compid, _LPOS_ID, _LPOS_CRC)
+    if not has_gps:
+        return at, 4
+    # HIL_GPS "<QiiiHHHhhhHBBBH": time_usec, lat, lon (1e7 deg), alt (mm), eph, epv (cm), vel (cm/s),
+    # vn, ve, vd (cm/s), cog (cdeg), fix_type, satellites_visible, id, yaw (0: not available).
+    p[:] = 0
+    _put_u64(p, 0, time_usec)
+    _put_u32(p, 8, _to_int(gps[L.GPS_LAT] * 1e7, -900000000, 900000000, 0))
+    _put_u32(p, 12, _to_int(gps[L.GPS_LON] * 1e7, -1800000000, 1800000000, 0))
+    _put_u32(p, 16, _to_int(gps[L.GPS_ALT] * 1000.0, -2147483648, 2147483647, 0))
+    _put_u16(p, 20, _to_int(gps[L.GPS_EPH] * 100.0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN))
+    _put_u16(p, 22, _to_int(gps[L.GPS_EPV] * 100.0, 0, UINT16_UNKNOWN, UINT16_UNKNOWN))
+    _put_u16(p, 24, _to_int(gps[L.GPS_SPEED] * 100.0, 0, UINT16_UNKNOWN - 1, UINT16_UNKNOWN))
+    for i in range(3):
+        _put_u16(p, 26 + 2 * i, _to_int(gps[L.GPS_VEL_NED + i] * 100.0, -32768, 32767, 0))
+    _put_u16(p, 32, _to_int(gps[L.GPS_COG] * 100.0, 0, 35999, UINT16_UNKNOWN))
+    p[34] = _to_int(gps[L.GPS_FIX], 0, 255, 0)
+    p[35] = _to_int(gps[L.GPS_SATS], 0, 254, 255)  # 255: unknown
+    at = _put_frame(out, at, p, _GPS_SIZE, (seq + 4) & 0xFF, sysid, compid, _GPS_ID, _GPS_CRC)
+    return at, 5
 
 
 class LinkEncoder:
     """Frames the SITL's messages with its identity (sysid N+1, compid 25) and one sequence counter."""
 
-    def __init__(self, system_id: int, component_id: int = SITL_COMPONENT_ID):
+    def __init__(self, system_id: int, component_id: int = SITL_COMPONENT_ID, home: GeoOrigin | None = None):
+        """``home``: the origin of the NED truth, for HIL_STATE_QUATERNION's lat/lon/alt (default: DEFAULT_HOME)."""
         if not (1 <= system_id <= 255 and 0 <= component_id <= 255):
             raise ValueError(
                 f"MAVLink system id must be 1..255 and component id 0..255, got {system_id}, {component_id}"
             )
         self.system_id = system_id
         self.component_id = component_id
+        self.home = home if home is not None else DEFAULT_HOME
         self.seq = 0
-        self._out = np.zeros(_STATE_MAX_LEN, np.uint8)
-        self._scratch = np.zeros(64, np.uint8)  # one payload; 64 bytes so every typed view fits whole
+        self._geo = geodetic_constants(self.home)
+        self._out = np.zeros(PERIOD_MAX_LEN, np.uint8)
+        self._payload = np.zeros(72, np.uint8)  # the largest payload (65 bytes), staged here
+        self._cell = np.zeros(1, np.uint32)  # a float32's bits on their way to the payload
+        self._no_gps = np.zeros(L.GPS_SIZE)
 
     def _next(self) -> int:
         s = self.seq
         self.seq = (s + 1) & 0xFF
         return s
 
-    def state(self, time_usec: int, v: Sequence[float]) -> bytes:
-        """The per-period datagram: HIGHRES_IMU, ATTITUDE, LOCAL_POSITION_NED (interfaces A).
+    def period(self, time_usec: int, truth: np.ndarray, sensors: np.ndarray, gps: np.ndarray | None = None) -> bytes:
+        """The per-period datagram: HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED[, HIL_GPS].
 
-        v holds 15 floats in MAVLink frames: specific force FRD (m/s^2), body rates FRD (rad/s),
-        roll, pitch, yaw (rad), position NED (m), velocity NED (m/s); a float64 array is used as
-        it is (no conversion).
+        truth, sensors and gps are float64 arrays in the TRUTH, SENSOR and GPS layouts
+        (quadcore.wire.sim_layout); gps None = no receiver output this period (no HIL_GPS).
         """
-        if len(v) != STATE_VALUES:
-            raise ValueError(f"the state datagram takes {STATE_VALUES} values, got {len(v)}")
-        if _COMPILED_STATE:
-            a = v if type(v) is np.ndarray and v.dtype == np.float64 else np.asarray(v, dtype=np.float64)
-            n = _frame_state(self._out, self._scratch, self.seq, self.system_id, self.component_id, time_usec, a)
-            if n > 0:
-                self.seq = (self.seq + 3) & 0xFF
-                return self._out[:n].tobytes()
-        return self._state_struct(time_usec, v)
-
-    def _state_struct(self, time_usec: int, v: Sequence[float]) -> bytes:
-        """``state`` framed field by field with struct (the reference; raises on a value float32 cannot hold)."""
-        ax, ay, az, p, q, r, roll, pitch, yaw, x, y, z, vx, vy, vz = v
-        sysid, compid = self.system_id, self.component_id
-        ms = (time_usec // 1000) & 0xFFFFFFFF
-        return (
-            _IMU.frame(self._next(), sysid, compid, time_usec, ax, ay, az, p, q, r,
-                       0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, IMU_FIELDS_UPDATED, 0)
-            + _ATTITUDE.frame(self._next(), sysid, compid, ms, roll, pitch, yaw, p, q, r)
-            + _LOCAL_POS.frame(self._next(), sysid, compid, ms, x, y, z, vx, vy, vz)
-        )  # fmt: skip
+        if time_usec < 0:
+            raise ValueError(f"time_usec must be >= 0, got {time_usec}")
+        if truth.shape != (L.TRUTH_SIZE,) or sensors.shape != (L.SENSOR_SIZE,):
+            raise ValueError(f"truth and sensors must have {L.TRUTH_SIZE} and {L.SENSOR_SIZE} values, "
+                             f"got {truth.shape} and {sensors.shape}")  # fmt: skip
+        has_gps = gps is not None
+        if has_gps and gps.shape != (L.GPS_SIZE,):
+            raise ValueError(f"gps must have {L.GPS_SIZE} values, got {gps.shape}")
+        n, frames = _frame_period(self._out, self._payload, self._cell, self.seq, self.system_id,
+                                  self.component_id, time_usec, truth, sensors, gps if has_gps else self._no_gps,
+                                  has_gps, self._geo)  # fmt: skip
+        self.seq = (self.seq + frames) & 0xFF
+        return self._out[:n].tobytes()
 
     def heartbeat_origin(self, time_usec: int, origin: GeoOrigin) -> bytes:
         """HEARTBEAT (generic type, no autopilot, active) and GPS_GLOBAL_ORIGIN = the home position."""
@@ -201,15 +380,20 @@ class LinkEncoder:
             float(value), count, index, pid, mavlink.MAV_PARAM_TYPE_REAL32,
         )  # fmt: skip
 
+    def command_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
+        """COMMAND_ACK of ``command`` (MAV_RESULT ``result``) to the sender of its COMMAND_LONG."""
+        return _COMMAND_ACK.frame(self._next(), self.system_id, self.component_id,
+                                  command, result, 0, 0, target_system, target_component)  # fmt: skip
 
-# What the autopilot sends that the SITL acts on.
+
+# ---------------------------------------------------------------- the SITL's end: what the autopilot sends
 
 
 class ActuatorControls(NamedTuple):
     """HIL_ACTUATOR_CONTROLS: the autopilot's answer to the state stamped time_usec."""
 
     time_usec: int
-    """time_usec of the HIGHRES_IMU it answers."""
+    """time_usec of the HIL_SENSOR it answers."""
     controls: tuple[float, float, float, float]
     """Rotor 1..4 speed commands w_i / w_max (0..1 when valid; not checked here)."""
     mode: int
@@ -247,7 +431,23 @@ class ParamRequestList:
     target_component: int
 
 
-Incoming = Union[ActuatorControls, ParamSet, ParamRequestRead, ParamRequestList]
+@dataclass(frozen=True)
+class CommandLong:
+    """COMMAND_LONG (MAV_CMD_INJECT_FAILURE is the one the SITL carries out)."""
+
+    source_system: int
+    """Sender's system id (the COMMAND_ACK goes back to it)."""
+    source_component: int
+    """Sender's component id."""
+    target_system: int
+    target_component: int
+    command: int
+    confirmation: int
+    params: tuple[float, float, float, float, float, float, float]
+    """param1..param7 as sent."""
+
+
+Incoming = Union[ActuatorControls, ParamSet, ParamRequestRead, ParamRequestList, CommandLong]
 
 _HIL = mavlink.MAVLink_hil_actuator_controls_message
 _HIL_ID_BYTES = _HIL.id.to_bytes(3, "little")
@@ -257,10 +457,11 @@ _HIL_EXTRA = bytes((_HIL.crc_extra,))
 _new_tuple = tuple.__new__
 
 
-def _param_name(raw) -> str:
+def param_name(raw) -> str:
+    """A MAVLink param_id (bytes or str, NUL-padded) as text."""
     if isinstance(raw, str):
         raw = raw.encode("latin-1", errors="replace")
-    return raw.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")
 
 
 class LinkDecoder:
@@ -311,13 +512,18 @@ class LinkDecoder:
                 elif kind == "HIL_ACTUATOR_CONTROLS":
                     out.append(ActuatorControls(int(m.time_usec), tuple(m.controls[0:4]), int(m.mode), int(m.flags)))
                 elif kind == "PARAM_SET":
-                    out.append(ParamSet(m.target_system, m.target_component, _param_name(m.param_id),
+                    out.append(ParamSet(m.target_system, m.target_component, param_name(m.param_id),
                                         float(m.param_value), m.param_type))  # fmt: skip
                 elif kind == "PARAM_REQUEST_READ":
-                    out.append(ParamRequestRead(m.target_system, m.target_component, _param_name(m.param_id),
+                    out.append(ParamRequestRead(m.target_system, m.target_component, param_name(m.param_id),
                                                 int(m.param_index)))  # fmt: skip
                 elif kind == "PARAM_REQUEST_LIST":
                     out.append(ParamRequestList(m.target_system, m.target_component))
+                elif kind == "COMMAND_LONG":
+                    out.append(CommandLong(m.get_srcSystem(), m.get_srcComponent(), m.target_system,
+                                           m.target_component, int(m.command), int(m.confirmation),
+                                           (float(m.param1), float(m.param2), float(m.param3), float(m.param4),
+                                            float(m.param5), float(m.param6), float(m.param7))))  # fmt: skip
                 else:
                     self.ignored += 1
             except Exception:  # noqa: BLE001 - a message whose fields cannot be read is dropped
@@ -325,3 +531,216 @@ class LinkDecoder:
         if parser.buf_len() > 0:  # a frame cut short at the end of the datagram
             self.malformed += 1
         return out
+
+
+# ---------------------------------------------------------------- the autopilot's end: parsing
+
+
+@njit(cache=True, error_model="numpy")
+def _check_frame(buf, at, n):
+    """(end, msgid, payload length) of an unsigned MAVLink 2 frame with a good CRC at buf[at:], else end -1.
+
+    ``n`` is the datagram's length. CRC extra looked up by the caller: here only the ids the
+    per-period datagram holds are known; any other id is returned with end -2 (not checked).
+    """
+    if n - at < 12 or buf[at] != 0xFD or buf[at + 2] != 0:  # magic; incompat flags 0 = unsigned
+        return -1, -1, 0
+    plen = np.int64(buf[at + 1])
+    end = at + 12 + plen
+    if end > n:
+        return -1, -1, 0
+    msgid = np.int64(buf[at + 7]) | (np.int64(buf[at + 8]) << 8) | (np.int64(buf[at + 9]) << 16)
+    if msgid == _SENS_ID:
+        extra = _SENS_CRC
+    elif msgid == _HSQ_ID:
+        extra = _HSQ_CRC
+    elif msgid == _ATT_ID:
+        extra = _ATT_CRC
+    elif msgid == _LPOS_ID:
+        extra = _LPOS_CRC
+    elif msgid == _GPS_ID:
+        extra = _GPS_CRC
+    else:
+        return -2, msgid, plen
+    crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
+    for i in range(at + 1, end - 2):
+        crc = x25_accumulate(crc, buf[i])
+    crc = x25_accumulate(crc, extra)
+    if crc != np.int64(buf[end - 2]) | (np.int64(buf[end - 1]) << 8):
+        return -1, msgid, plen
+    return end, msgid, plen
+
+
+@njit(cache=True, error_model="numpy")
+def _payload(buf, at, plen, size, p):
+    """The payload of the frame at buf[at:] into p[:size], MAVLink 2's truncated trailing zeros restored."""
+    k = min(plen, size)
+    p[:size] = 0
+    p[:k] = buf[at + 10 : at + 10 + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _decode_fields(ps, ph, pa, pl, pg, has_gps, g, sensors, truth, gps, cell):
+    """The SENSOR, TRUTH (and GPS) vectors of the payloads of HIL_SENSOR, HIL_STATE_QUATERNION,
+    ATTITUDE, LOCAL_POSITION_NED (and HIL_GPS); returns HIL_SENSOR.time_usec."""
+    t_us = np.int64(0)
+    for i in range(8):
+        t_us |= np.int64(ps[i]) << (8 * i)  # a uint64 on the wire; the SITL's times stay below 2^63
+    for i in range(9):
+        sensors[L.SENSOR_ACC + i] = _get_f32(ps, 8 + 4 * i, cell)
+    sensors[L.SENSOR_PRESS] = _get_f32(ps, 44, cell)
+    sensors[L.SENSOR_PALT] = _get_f32(ps, 52, cell)
+    sensors[L.SENSOR_TEMP] = _get_f32(ps, 56, cell)
+    sensors[L.SENSOR_FIELDS] = np.float64(_get_u32(ps, 60))
+    for i in range(4):
+        truth[L.TRUTH_Q + i] = _get_f32(ph, 8 + 4 * i, cell)
+    for i in range(3):
+        truth[L.TRUTH_SF + i] = np.float64(_get_i16(ph, 58 + 2 * i)) * MG
+        truth[L.TRUTH_EULER + i] = _get_f32(pa, 4 + 4 * i, cell)
+        truth[L.TRUTH_RATE + i] = _get_f32(pa, 16 + 4 * i, cell)
+        truth[L.TRUTH_POS + i] = _get_f32(pl, 4 + 4 * i, cell)
+        truth[L.TRUTH_VEL + i] = _get_f32(pl, 16 + 4 * i, cell)
+    # Kinematic acceleration NED = R f + g e_down, R from (roll, pitch, yaw) (ZYX, FRD -> NED).
+    cr, sr = math.cos(truth[L.TRUTH_EULER]), math.sin(truth[L.TRUTH_EULER])
+    cp, sp = math.cos(truth[L.TRUTH_EULER + 1]), math.sin(truth[L.TRUTH_EULER + 1])
+    cy, sy = math.cos(truth[L.TRUTH_EULER + 2]), math.sin(truth[L.TRUTH_EULER + 2])
+    fx, fy, fz = truth[L.TRUTH_SF], truth[L.TRUTH_SF + 1], truth[L.TRUTH_SF + 2]
+    truth[L.TRUTH_ACC] = cp * cy * fx + (sr * sp * cy - cr * sy) * fy + (cr * sp * cy + sr * sy) * fz
+    truth[L.TRUTH_ACC + 1] = cp * sy * fx + (sr * sp * sy + cr * cy) * fy + (cr * sp * sy - sr * cy) * fz
+    truth[L.TRUTH_ACC + 2] = -sp * fx + sr * cp * fy + cr * cp * fz + g
+    if has_gps:
+        gps[L.GPS_LAT] = np.float64(_get_i32(pg, 8)) * 1e-7
+        gps[L.GPS_LON] = np.float64(_get_i32(pg, 12)) * 1e-7
+        gps[L.GPS_ALT] = np.float64(_get_i32(pg, 16)) * 1e-3
+        eph, epv, vel, cog = _get_u16(pg, 20), _get_u16(pg, 22), _get_u16(pg, 24), _get_u16(pg, 32)
+        gps[L.GPS_EPH] = math.inf if eph == UINT16_UNKNOWN else eph * 0.01
+        gps[L.GPS_EPV] = math.inf if epv == UINT16_UNKNOWN else epv * 0.01
+        gps[L.GPS_SPEED] = math.nan if vel == UINT16_UNKNOWN else vel * 0.01
+        for i in range(3):
+            gps[L.GPS_VEL_NED + i] = np.float64(_get_i16(pg, 26 + 2 * i)) * 0.01
+        gps[L.GPS_COG] = math.nan if cog == UINT16_UNKNOWN else cog * 0.01
+        gps[L.GPS_FIX] = np.float64(pg[34])
+        gps[L.GPS_SATS] = np.float64(pg[35])
+    return t_us
+
+
+@njit(cache=True, error_model="numpy")
+def _decode_period(buf, g, sensors, truth, gps):
+    """(True, time_usec, has_gps) if buf is exactly this codec's per-period datagram, filling the vectors.
+
+    That is HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and optionally HIL_GPS,
+    in that order, each unsigned with a good CRC, and nothing else. Otherwise (False, 0, False)
+    and the caller walks the datagram frame by frame (which counts what is malformed).
+    """
+    n = buf.size
+    p = np.empty((5, 72), np.uint8)
+    cell = np.empty(1, np.uint32)
+    ids = (_SENS_ID, _HSQ_ID, _ATT_ID, _LPOS_ID)
+    sizes = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE)
+    at = 0
+    for k in range(4):
+        end, msgid, plen = _check_frame(buf, at, n)
+        if end < 0 or msgid != ids[k]:
+            return False, np.int64(0), False
+        _payload(buf, at, plen, sizes[k], p[k])
+        at = end
+    has_gps = False
+    if at < n:
+        end, msgid, plen = _check_frame(buf, at, n)
+        if end != n or msgid != _GPS_ID:
+            return False, np.int64(0), False
+        _payload(buf, at, plen, _GPS_SIZE, p[4])
+        has_gps = True
+    t_us = _decode_fields(p[0], p[1], p[2], p[3], p[4], has_gps, g, sensors, truth, gps, cell)
+    return True, t_us, has_gps
+
+
+_PERIOD_IDS = {_SENS_ID: 0, _HSQ_ID: 1, _ATT_ID: 2, _LPOS_ID: 3, _GPS_ID: 4}
+_PERIOD_SIZES = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE, _GPS_SIZE)
+
+
+class PeriodDecoder:
+    """The autopilot's end: one SITL datagram -> its SimFrame (if it carries one) and its other messages.
+
+    The per-period datagram is checked and decoded in one compiled call (~2 us); any other datagram
+    is walked frame by frame: the per-period messages in any order through the same compiled field
+    decoder (so both paths give the same bits), every other valid frame through pymavlink's decoder.
+    Every CRC is checked; what is not a well-formed frame is dropped and counted in ``malformed``.
+    """
+
+    def __init__(self, g: float = 9.81) -> None:
+        """``g`` (m/s^2): the gravity TRUTH_ACC adds to R f."""
+        self.g = float(g)
+        self.malformed = 0
+        """Frames or datagram parts dropped (bad prefix, CRC, length; a period missing one of its parts)."""
+        self.other = 0
+        """Valid frames of other messages (HEARTBEAT, GPS_GLOBAL_ORIGIN, PARAM_VALUE, COMMAND_ACK, ...)."""
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self._p = np.zeros((5, 72), np.uint8)
+        self._cell = np.zeros(1, np.uint32)
+        # Compile (or load from Numba's cache) now, not on the first state.
+        _decode_period(np.frombuffer(b"", np.uint8), self.g, np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE),
+                       np.empty(L.GPS_SIZE))  # fmt: skip
+        self._check(np.zeros(1, np.uint8), 0)
+
+    def decode(self, data: bytes) -> tuple[SimFrame | None, list]:
+        """(the period's SimFrame or None, the other messages as pymavlink objects, in order)."""
+        sensors, truth, gps = np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE), np.empty(L.GPS_SIZE)
+        ok, t_us, has_gps = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps)
+        if ok:
+            # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
+            return _new_tuple(SimFrame, (int(t_us), sensors, gps if has_gps else None, truth)), []
+        return self._walk(data, sensors, truth, gps)
+
+    @staticmethod
+    def _check(buf: np.ndarray, at: int) -> tuple[int, int, int]:
+        return _check_frame(buf, at, buf.size)
+
+    def _walk(self, data: bytes, sensors, truth, gps) -> tuple[SimFrame | None, list]:
+        buf = np.frombuffer(data, np.uint8)
+        n = len(data)
+        pos = 0
+        seen = [False] * 5
+        others = []
+        while pos < n:
+            if data[pos] != 0xFD or n - pos < 12:
+                self.malformed += 1  # MAVLink 1, garbage or a cut frame: the rest is unusable
+                break
+            plen = data[pos + 1]
+            end = pos + 12 + plen + (13 if data[pos + 2] & 0x01 else 0)  # a signed frame carries 13 more bytes
+            if end > n:
+                self.malformed += 1
+                break
+            checked, msgid, _ = _check_frame(buf, pos, n)
+            k = _PERIOD_IDS.get(msgid, -1) if data[pos + 2] == 0 else -1
+            if k >= 0:
+                if checked < 0:
+                    self.malformed += 1
+                else:
+                    _payload(buf, pos, plen, _PERIOD_SIZES[k], self._p[k])
+                    seen[k] = True
+            else:
+                try:
+                    msg = self._mav.decode(bytearray(data[pos:end]))
+                except Exception:  # noqa: BLE001 - pymavlink raises MAVError and struct errors on bad frames
+                    self.malformed += 1
+                else:
+                    self.other += 1
+                    others.append(msg)
+            pos = end
+        if not any(seen):
+            return None, others
+        if not all(seen[:4]):
+            self.malformed += 1  # a period must carry all four of its parts
+            return None, others
+        t_us = _decode_fields(self._p[0], self._p[1], self._p[2], self._p[3], self._p[4], seen[4], self.g,
+                              sensors, truth, gps, self._cell)  # fmt: skip
+        return SimFrame(int(t_us), sensors, gps if seen[4] else None, truth), others
+
+
+__all__ = [
+    "ActuatorControls", "CommandLong", "Incoming", "LinkDecoder", "LinkEncoder", "ParamRequestList",
+    "ParamRequestRead", "ParamSet", "PeriodDecoder", "SimFrame", "SITL_BASE_PORT", "SITL_COMPONENT_ID",
+    "geodetic_constants", "param_name",
+]  # fmt: skip

@@ -1,0 +1,171 @@
+"""The estimator's parameters: PX4 EKF2 names, units and defaults, and the frozen ``EkfParams``.
+
+``EKF2_PARAMS`` is the one table (``autopilot.param_def.ParamDef`` entries that the vehicle's
+parameter table gathers) and ``EkfParams.from_store`` reads the values back, converted to SI.
+
+Defaults are PX4's (src/modules/ekf2/params_*.yaml, module.yaml). Where PX4 has no parameter for a
+choice this estimator makes, the name keeps PX4's style and the description says "not PX4":
+EKF2_GPS_RST_T and EKF2_GPS_RST_VT (see ``autopilot.estimation.ekf`` for the reset policy).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from autopilot.param_def import ParamDef
+
+_I = "INT32"
+_R = "REAL32"
+_INF = math.inf
+
+# (name, default, ptype, min, max, unit, description), in PX4's units.
+EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
+    ("EKF2_GPS_CTRL", 7, _I, 0, 7, "", "GNSS aiding bits: 0 lat/lon, 1 altitude (while no baro), 2 3D velocity"),
+    ("EKF2_GPS_DELAY", 110.0, _R, 0.0, 300.0, "ms", "GNSS measurement delay relative to IMU measurements"),
+    ("EKF2_GPS_P_NOISE", 0.5, _R, 0.01, 10.0, "m", "Measurement noise for GNSS position (floor on eph)"),
+    ("EKF2_GPS_V_NOISE", 0.3, _R, 0.01, 5.0, "m/s", "Measurement noise for GNSS velocity"),
+    ("EKF2_GPS_P_GATE", 5.0, _R, 1.0, _INF, "SD", "Gate size for GNSS position fusion"),
+    ("EKF2_GPS_V_GATE", 5.0, _R, 1.0, _INF, "SD", "Gate size for GNSS velocity fusion"),
+    ("EKF2_GPS_RST_T", 7.0, _R, 1.0, 120.0, "s",
+     "Not PX4: reset horizontal position onto GNSS after this long rejected, nothing else aiding"),
+    ("EKF2_GPS_RST_VT", 20.0, _R, 1.0, 300.0, "s",
+     "Not PX4: the same time-out while GNSS velocity is still fused (a glitch rides it out)"),
+    ("EKF2_REQ_EPH", 3.0, _R, 2.0, 100.0, "m", "Required EPH to use GNSS"),
+    ("EKF2_REQ_EPV", 5.0, _R, 2.0, 100.0, "m", "Required EPV to use GNSS"),
+    ("EKF2_REQ_NSATS", 6, _I, 4, 12, "", "Required satellite count to use GNSS"),
+    ("EKF2_REQ_GPS_H", 10.0, _R, 0.1, 60.0, "s", "Required GNSS health time on startup"),
+    ("EKF2_BARO_NOISE", 3.5, _R, 0.01, 15.0, "m", "Measurement noise for barometric altitude"),
+    ("EKF2_BARO_GATE", 5.0, _R, 1.0, _INF, "SD", "Gate size for barometric and GNSS height fusion"),
+    ("EKF2_HEAD_NOISE", 0.3, _R, 0.01, 1.0, "rad", "Measurement noise for magnetic heading fusion"),
+    ("EKF2_HDG_GATE", 2.6, _R, 1.0, _INF, "SD", "Gate size for magnetic heading fusion"),
+    ("EKF2_MAG_DECL", 0.0, _R, -180.0, 180.0, "deg", "Magnetic declination (used unless EKF2_DECL_TYPE bit 0)"),
+    ("EKF2_DECL_TYPE", 3, _I, 0, 3, "", "Declination bits: 0 from the geomagnetic model at the origin"),
+    ("EKF2_ACC_NOISE", 0.35, _R, 0.01, 1.0, "m/s^2", "Accelerometer noise for covariance prediction"),
+    ("EKF2_GYR_NOISE", 0.015, _R, 0.0001, 0.1, "rad/s", "Rate gyro noise for covariance prediction"),
+    ("EKF2_ACC_B_NOISE", 0.003, _R, 0.0, 0.01, "m/s^3", "Process noise for IMU accelerometer bias prediction"),
+    ("EKF2_GYR_B_NOISE", 0.001, _R, 0.0, 0.01, "rad/s^2", "Process noise for IMU rate gyro bias prediction"),
+    ("EKF2_ABIAS_INIT", 0.2, _R, 0.0, 0.5, "m/s^2", "1-sigma IMU accelerometer switch-on bias"),
+    ("EKF2_GBIAS_INIT", 0.1, _R, 0.0, 0.2, "rad/s", "1-sigma IMU gyro switch-on bias"),
+    ("EKF2_ANGERR_INIT", 0.1, _R, 0.0, 1.0, "rad", "1-sigma tilt angle uncertainty after gravity vector alignment"),
+    ("EKF2_NOAID_TOUT", 5000000, _I, 500000, 10000000, "us",
+     "Maximum inertial dead-reckoning time before the horizontal position is invalid"),
+    ("EKF2_NOAID_NOISE", 10.0, _R, 0.5, 50.0, "m", "Measurement noise for non-aiding (constant) position"),
+)
+
+_BY_NAME = {s[0]: s for s in EKF2_PARAM_SPECS}
+
+
+EKF2_PARAMS: tuple[ParamDef, ...] = tuple(
+    ParamDef(n, float(d), t, float(lo), float(hi), u, desc, "EKF2") for n, d, t, lo, hi, u, desc in EKF2_PARAM_SPECS
+)
+"""The EKF2_* entries of the vehicle's parameter table (group "EKF2")."""
+
+
+def _default(name: str) -> float:
+    return float(_BY_NAME[name][1])
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """The estimator's tuning in SI units (built from the EKF2_* values by ``from_store``)."""
+
+    gps_ctrl: int = int(_default("EKF2_GPS_CTRL"))
+    """EKF2_GPS_CTRL bit mask: 1 horizontal position, 2 height (used while the baro is not fused), 4 velocity."""
+    gps_delay_s: float = _default("EKF2_GPS_DELAY") * 1e-3
+    """GNSS delay, s: the fusion horizon runs this far behind the IMU."""
+    gps_p_noise_m: float = _default("EKF2_GPS_P_NOISE")
+    """GNSS position noise floor (1 sigma), m; the receiver's eph is used when larger."""
+    gps_v_noise_mps: float = _default("EKF2_GPS_V_NOISE")
+    """GNSS velocity noise (1 sigma), m/s (x1.5 vertically, as PX4)."""
+    gps_p_gate: float = _default("EKF2_GPS_P_GATE")
+    """GNSS position innovation gate, standard deviations."""
+    gps_v_gate: float = _default("EKF2_GPS_V_GATE")
+    """GNSS velocity innovation gate, standard deviations."""
+    gps_reset_s: float = _default("EKF2_GPS_RST_T")
+    """Position reset time-out when nothing else aids, s."""
+    gps_reset_vel_s: float = _default("EKF2_GPS_RST_VT")
+    """Position reset time-out while GNSS velocity keeps being fused, s."""
+    req_eph_m: float = _default("EKF2_REQ_EPH")
+    """Largest eph at which GNSS is used, m."""
+    req_epv_m: float = _default("EKF2_REQ_EPV")
+    """Largest epv at which GNSS is used, m."""
+    req_nsats: int = int(_default("EKF2_REQ_NSATS"))
+    """Fewest satellites at which GNSS is used."""
+    req_gps_health_s: float = _default("EKF2_REQ_GPS_H")
+    """GNSS checks must pass this long before fusion starts, s."""
+    baro_noise_m: float = _default("EKF2_BARO_NOISE")
+    """Barometric height noise (1 sigma), m."""
+    baro_gate: float = _default("EKF2_BARO_GATE")
+    """Height innovation gate (baro and GNSS height), standard deviations."""
+    head_noise_rad: float = _default("EKF2_HEAD_NOISE")
+    """Magnetic heading noise (1 sigma), rad."""
+    hdg_gate: float = _default("EKF2_HDG_GATE")
+    """Heading innovation gate, standard deviations."""
+    mag_decl_deg: float = _default("EKF2_MAG_DECL")
+    """Declination used when EKF2_DECL_TYPE bit 0 is clear (or no geomagnetic model is available), deg."""
+    decl_type: int = int(_default("EKF2_DECL_TYPE"))
+    """Bit 0: declination from quadcore.geomag at the origin."""
+    acc_noise: float = _default("EKF2_ACC_NOISE")
+    """Accelerometer noise, m/s^2 (PX4 semantics: variance (sigma dt)^2 per 10 ms prediction)."""
+    gyr_noise: float = _default("EKF2_GYR_NOISE")
+    """Gyro noise, rad/s (same semantics)."""
+    acc_b_noise: float = _default("EKF2_ACC_B_NOISE")
+    """Accelerometer bias random walk, m/s^3."""
+    gyr_b_noise: float = _default("EKF2_GYR_B_NOISE")
+    """Gyro bias random walk, rad/s^2."""
+    abias_init: float = _default("EKF2_ABIAS_INIT")
+    """Initial accelerometer bias uncertainty (1 sigma), m/s^2."""
+    gbias_init: float = _default("EKF2_GBIAS_INIT")
+    """Initial gyro bias uncertainty (1 sigma), rad/s."""
+    angerr_init: float = _default("EKF2_ANGERR_INIT")
+    """Initial tilt uncertainty (1 sigma), rad."""
+    noaid_tout_s: float = _default("EKF2_NOAID_TOUT") * 1e-6
+    """Dead-reckoning limit, s: beyond it the horizontal position is invalid."""
+    noaid_noise_m: float = _default("EKF2_NOAID_NOISE")
+    """Noise of the constant-position fusion that bounds an unaided filter, m."""
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            signed = name == "mag_decl_deg"  # the only value that may be negative
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and (signed or value >= 0.0)):
+                raise ValueError(f"EkfParams.{name} must be a finite number (>= 0 but for mag_decl_deg), got {value!r}")
+        if self.gps_delay_s > 0.5:
+            raise ValueError(f"EkfParams.gps_delay_s must be at most 0.5 s, got {self.gps_delay_s!r}")
+
+    @classmethod
+    def from_store(cls, values: Mapping[str, float]) -> EkfParams:
+        """From EKF2_* values by PX4 name (missing names keep PX4's default); e.g. ``ParamStore``'s."""
+
+        def g(name: str) -> float:
+            try:
+                return float(values[name])
+            except KeyError:
+                return _default(name)
+
+        return cls(
+            gps_ctrl=int(g("EKF2_GPS_CTRL")), gps_delay_s=g("EKF2_GPS_DELAY") * 1e-3,
+            gps_p_noise_m=g("EKF2_GPS_P_NOISE"), gps_v_noise_mps=g("EKF2_GPS_V_NOISE"),
+            gps_p_gate=g("EKF2_GPS_P_GATE"), gps_v_gate=g("EKF2_GPS_V_GATE"),
+            gps_reset_s=g("EKF2_GPS_RST_T"), gps_reset_vel_s=g("EKF2_GPS_RST_VT"),
+            req_eph_m=g("EKF2_REQ_EPH"), req_epv_m=g("EKF2_REQ_EPV"), req_nsats=int(g("EKF2_REQ_NSATS")),
+            req_gps_health_s=g("EKF2_REQ_GPS_H"), baro_noise_m=g("EKF2_BARO_NOISE"), baro_gate=g("EKF2_BARO_GATE"),
+            head_noise_rad=g("EKF2_HEAD_NOISE"), hdg_gate=g("EKF2_HDG_GATE"), mag_decl_deg=g("EKF2_MAG_DECL"),
+            decl_type=int(g("EKF2_DECL_TYPE")), acc_noise=g("EKF2_ACC_NOISE"), gyr_noise=g("EKF2_GYR_NOISE"),
+            acc_b_noise=g("EKF2_ACC_B_NOISE"), gyr_b_noise=g("EKF2_GYR_B_NOISE"), abias_init=g("EKF2_ABIAS_INIT"),
+            gbias_init=g("EKF2_GBIAS_INIT"), angerr_init=g("EKF2_ANGERR_INIT"),
+            noaid_tout_s=g("EKF2_NOAID_TOUT") * 1e-6, noaid_noise_m=g("EKF2_NOAID_NOISE"),
+        )  # fmt: skip
+
+    def as_array(self) -> np.ndarray:
+        """The values in the order of the compiled kernel's P_* indices (autopilot.estimation.ekf)."""
+        return np.array([
+            self.gps_ctrl, self.gps_delay_s, self.gps_p_noise_m, self.gps_v_noise_mps, self.gps_p_gate,
+            self.gps_v_gate, self.gps_reset_s, self.gps_reset_vel_s, self.req_eph_m, self.req_epv_m,
+            self.req_nsats, self.req_gps_health_s, self.baro_noise_m, self.baro_gate, self.head_noise_rad,
+            self.hdg_gate, self.acc_noise, self.gyr_noise, self.acc_b_noise, self.gyr_b_noise,
+            self.abias_init, self.gbias_init, self.angerr_init, self.noaid_tout_s, self.noaid_noise_m,
+        ], dtype=np.float64)  # fmt: skip

@@ -1,0 +1,292 @@
+"""The vehicle's sensor suite: IMU, magnetometer, barometer and GPS receiver, sampled in lockstep.
+
+The SITL server builds one ``SensorSuite`` per vehicle and calls ``sample(t_us, truth)`` exactly
+once per control period with the model's truth vector (``quadcore.wire.sim_layout`` TRUTH_*); it
+returns the HIL_SENSOR vector (SENSOR_*) and, on the periods the receiver outputs a fix, the
+HIL_GPS vector (GPS_*). ``set_params`` applies SIM_* changes at run time and keeps the sensors'
+states (biases, walks); ``inject`` applies MAV_CMD_INJECT_FAILURE's sensor faults
+(``sitl.sensors.faults``).
+
+Determinism: the suite spawns one child of the SeedSequence it is given per sensor, in this order:
+imu, mag, baro, gps, faults, and each child's Generator is drawn a fixed number of numbers per
+period whatever the parameters and faults (drawn BLOCK periods at a time, which changes nothing in
+the sequence), so the same seed and the same parameter / fault history give the same samples bit
+for bit, and changing one sensor's parameters leaves the others' noise untouched. No clock is read:
+time is the t_us passed in.
+
+Cost: one compiled kernel per period does the IMU, magnetometer, barometer, the GPS error walk,
+the delay line and the HIL_SENSOR faults; the GPS fix (geodetic conversion) is assembled in Python
+only on fix periods (5 Hz by default).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from quadcore.frames import GeoOrigin
+from quadcore.geomag import earth_field_ned
+from quadcore.sim_params import SIM_PARAM_BY_NAME
+from quadcore.wire.sim_layout import (
+    FIELD_ALL,
+    SENSOR_ACC,
+    SENSOR_FIELDS,
+    SENSOR_GYRO,
+    SENSOR_MAG,
+    SENSOR_PALT,
+    SENSOR_PRESS,
+    SENSOR_SIZE,
+    SENSOR_TEMP,
+    TRUTH_POS,
+    TRUTH_Q,
+    TRUTH_RATE,
+    TRUTH_SF,
+    TRUTH_SIZE,
+    TRUTH_VEL,
+)
+from sitl.sensors.barometer import BARO_DRAWS, BARO_S_SIZE, BaroParams, baro_step
+from sitl.sensors.faults import (
+    FAILURE_TYPE_GARBAGE,
+    FAILURE_TYPE_OFF,
+    FAILURE_TYPE_OK,
+    FAILURE_TYPE_STUCK,
+    FAILURE_TYPE_WRONG,
+    FAILURE_UNIT_SENSOR_GPS,
+    FAILURE_UNIT_SYSTEM_MOTOR,
+    FAULT_DRAWS,
+    FU_INTERMITTENT,
+    INTERMITTENT_DWELL_S,
+    apply_gps_fault,
+    apply_sensor_faults,
+    check_failure,
+    garbage_blackout_s,
+    intermittent_step,
+)
+from sitl.sensors.gps import GPS_DRAWS, GPS_INITIAL_DRAWS, GpsParams, gps_fix, gps_walk_step
+from sitl.sensors.imu import IMU_DRAWS, IMU_TURN_ON_DRAWS, ImuParams, imu_initial_state, imu_step
+from sitl.sensors.magnetometer import MAG_DRAWS, MagParams, mag_step
+
+BLOCK = 250
+"""Periods of random numbers drawn at a time from each generator (one second at 250 Hz)."""
+MAX_LAG_MS = SIM_PARAM_BY_NAME["SIM_GPS1_LAG_MS"].max
+"""Longest latency the delay line holds, ms."""
+
+
+def _value(values: Mapping[str, float], name: str) -> float:
+    v = values.get(name)
+    return float(SIM_PARAM_BY_NAME[name].default if v is None else v)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Everything the sensor models need, in SI units (built from the SIM_* values)."""
+
+    imu: ImuParams
+    """Accelerometer and gyroscope."""
+    mag: MagParams
+    """Magnetometer."""
+    baro: BaroParams
+    """Barometer."""
+    gps: GpsParams
+    """GPS receiver."""
+
+    @classmethod
+    def from_sim_params(cls, values: Mapping[str, float]) -> "SensorParams":
+        """From SIM_* values (name -> value, ArduPilot's units); a missing name takes its default."""
+        v = lambda name: _value(values, name)  # noqa: E731 - a local shorthand
+        imu = ImuParams(
+            acc_rnd=v("SIM_ACC1_RND"),
+            gyr_rnd=math.radians(v("SIM_GYR1_RND")),
+            acc_rw=v("SIM_ACC1_RW"),
+            gyr_rw=v("SIM_GYR1_RW"),
+            acc_bon=v("SIM_ACC1_BON"),
+            gyr_bon=v("SIM_GYR1_BON"),
+            acc_bias=(v("SIM_ACC1_BIAS_X"), v("SIM_ACC1_BIAS_Y"), v("SIM_ACC1_BIAS_Z")),
+            gyr_bias=(v("SIM_GYR1_BIAS_X"), v("SIM_GYR1_BIAS_Y"), v("SIM_GYR1_BIAS_Z")),
+        )
+        mag = MagParams(rnd=v("SIM_MAG_RND") / 1000.0)
+        baro = BaroParams(rnd=v("SIM_BARO_RND"), drift=v("SIM_BARO_DRIFT"), rw=v("SIM_BARO_RW"))
+        gps = GpsParams(
+            enable=v("SIM_GPS1_ENABLE") != 0.0,
+            hz=int(v("SIM_GPS1_HZ")),
+            lag_ms=int(v("SIM_GPS1_LAG_MS")),
+            numsats=int(v("SIM_GPS1_NUMSATS")),
+            hnse=v("SIM_GPS1_HNSE"),
+            vnse=v("SIM_GPS1_NOISE"),
+            tc=v("SIM_GPS1_TC"),
+            hwn=v("SIM_GPS1_HWN"),
+            vwn=v("SIM_GPS1_VWN"),
+            verr=(v("SIM_GPS1_VERR_X"), v("SIM_GPS1_VERR_Y"), v("SIM_GPS1_VERR_Z")),
+            glitch=(v("SIM_GPS1_GLTCH_X"), v("SIM_GPS1_GLTCH_Y"), v("SIM_GPS1_GLTCH_Z")),
+        )
+        return cls(imu, mag, baro, gps)
+
+    @classmethod
+    def defaults(cls) -> "SensorParams":
+        """The SIM_* defaults (docs/sensors.md)."""
+        return cls.from_sim_params({})
+
+    @classmethod
+    def exact(cls) -> "SensorParams":
+        """Noise-free, bias-free sensors (GPS latency, rate and satellites as by default)."""
+        zero = {
+            name: 0.0
+            for name in SIM_PARAM_BY_NAME
+            if name.startswith(("SIM_ACC1_", "SIM_GYR1_", "SIM_MAG_", "SIM_BARO_"))
+            or name in ("SIM_GPS1_HNSE", "SIM_GPS1_NOISE", "SIM_GPS1_HWN", "SIM_GPS1_VWN")
+            or name.startswith("SIM_GPS1_VERR_")
+        }
+        return cls.from_sim_params(zero)
+
+
+@njit(cache=True, error_model="numpy")
+def _sample_kernel(truth, k, dt, home_alt, imu_p, imu_s, imu_n, field_ned, mag_rnd, mag_n,
+                   baro_p, baro_s, baro_n, gps_z, gps_n, gps_phi, ring, modes, on, fault_u, p_flip,
+                   stuck, stuck_valid, out):
+    """One period of every sensor: writes the HIL_SENSOR vector into out, advances the states in place."""
+    new_imu, acc, gyr = imu_step(imu_s, truth[TRUTH_SF:TRUTH_SF + 3], truth[TRUTH_RATE:TRUTH_RATE + 3],
+                                 imu_p, imu_n, dt)
+    imu_s[:] = new_imu
+    mag = mag_step(truth[TRUTH_Q:TRUTH_Q + 4], field_ned, mag_rnd, mag_n)
+    new_baro, press, palt, temp = baro_step(baro_s, home_alt - truth[TRUTH_POS + 2], baro_p, baro_n, dt)
+    baro_s[:] = new_baro
+    for i in range(3):
+        out[SENSOR_ACC + i] = acc[i]
+        out[SENSOR_GYRO + i] = gyr[i]
+        out[SENSOR_MAG + i] = mag[i]
+    out[SENSOR_PRESS] = press
+    out[SENSOR_PALT] = palt
+    out[SENSOR_TEMP] = temp
+    out[SENSOR_FIELDS] = float(FIELD_ALL)
+    apply_sensor_faults(modes, on, out, stuck, stuck_valid, fault_u)
+    on[:] = intermittent_step(on, fault_u[FU_INTERMITTENT:FU_INTERMITTENT + 5], p_flip)
+    # GPS: the walk advances every period; the delay line keeps this period's truth position / velocity.
+    gps_z[:] = gps_walk_step(gps_z, gps_n, gps_phi)
+    j = k % ring.shape[0]
+    for i in range(3):
+        ring[j, i] = truth[TRUTH_POS + i]
+        ring[j, 3 + i] = truth[TRUTH_VEL + i]
+
+
+class SensorSuite:
+    """The simulated sensors of one vehicle (see the module docstring)."""
+
+    def __init__(self, params: SensorParams, seed: np.random.SeedSequence, home: GeoOrigin, period_us: int):
+        if period_us <= 0:
+            raise ValueError(f"period_us must be > 0, got {period_us!r}")
+        self.home = home
+        self.period_us = int(period_us)
+        self._dt = self.period_us * 1e-6
+        imu_seq, mag_seq, baro_seq, gps_seq, fault_seq = seed.spawn(5)
+        self._rng_imu = np.random.Generator(np.random.PCG64(imu_seq))
+        self._rng_mag = np.random.Generator(np.random.PCG64(mag_seq))
+        self._rng_baro = np.random.Generator(np.random.PCG64(baro_seq))
+        self._rng_gps = np.random.Generator(np.random.PCG64(gps_seq))
+        self._rng_fault = np.random.Generator(np.random.PCG64(fault_seq))
+        # Drawn once at switch-on, before any per-period block.
+        self._imu_s = imu_initial_state(self._rng_imu.standard_normal(IMU_TURN_ON_DRAWS))
+        self._gps_z = self._rng_gps.standard_normal(GPS_INITIAL_DRAWS)  # the walk starts stationary
+        self._baro_s = np.zeros(BARO_S_SIZE)
+        self._field = earth_field_ned(home.lat, home.lon, home.alt)
+        self._ring = np.zeros((int(math.ceil(MAX_LAG_MS * 1000.0 / self.period_us)) + 2, 6))
+        self._modes = np.zeros(5, dtype=np.int64)
+        self._on = np.ones(5)
+        self._stuck = np.zeros(SENSOR_SIZE)
+        self._stuck_valid = np.zeros(4, dtype=np.bool_)
+        self._p_flip = -math.expm1(-self._dt / INTERMITTENT_DWELL_S)
+        self._gps_onset_us: int | None = None
+        self._gps_blackout_s = 0.0
+        self._gps_last_good: np.ndarray | None = None
+        self._k = 0
+        self._next_gps_us = 0
+        self.set_params(params)
+
+    # ------------------------------------------------------------ parameters and faults
+    @property
+    def params(self) -> SensorParams:
+        """The parameters in force."""
+        return self._params
+
+    @property
+    def field_ned(self) -> np.ndarray:
+        """Earth's field at home, gauss NED (a copy)."""
+        return self._field.copy()
+
+    def set_params(self, params: SensorParams) -> None:
+        """Apply new parameters from the next sample on; biases, walks and drifts carry over."""
+        self._params = params
+        self._imu_p = params.imu.vector()
+        self._mag_rnd = params.mag.rnd
+        self._baro_p = params.baro.vector()
+        self._gps_phi = math.exp(-self._dt / params.gps.tc)
+        self._lag_n = min(params.gps.lag_periods(self.period_us), self._ring.shape[0] - 1)
+        self._gps_interval_us = params.gps.interval_us()
+
+    def inject(self, unit: int, kind: int, instance: int = 0) -> None:
+        """Apply MAV_CMD_INJECT_FAILURE (FAILURE_UNIT, FAILURE_TYPE, instance: 0 all, 1 the first).
+
+        ValueError with the reason if unsupported. The motor unit (101) is accepted and ignored:
+        the SITL server applies it to the plant.
+        """
+        check_failure(unit, kind, instance)
+        if unit == FAILURE_UNIT_SYSTEM_MOTOR:
+            return
+        self._modes[unit] = kind
+        if unit == FAILURE_UNIT_SENSOR_GPS:
+            self._gps_onset_us = None  # WRONG / GARBAGE start at the next sample
+            if kind == FAILURE_TYPE_OK:
+                self._gps_blackout_s = 0.0
+
+    def failures(self) -> dict[int, int]:
+        """The active failures, FAILURE_UNIT -> FAILURE_TYPE (OK units left out)."""
+        return {u: int(m) for u, m in enumerate(self._modes) if m != FAILURE_TYPE_OK}
+
+    # ------------------------------------------------------------ sampling
+    def sample(self, t_us: int, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The sensors at simulated time t_us from the truth vector (TRUTH_*, float64[TRUTH_SIZE]).
+
+        Returns (HIL_SENSOR vector float64[SENSOR_SIZE], HIL_GPS vector float64[GPS_SIZE] or None
+        on the periods without a fix message). Call once per control period, in order.
+        """
+        i = self._k % BLOCK
+        if i == 0:
+            self._imu_blk = self._rng_imu.standard_normal((BLOCK, IMU_DRAWS))
+            self._mag_blk = self._rng_mag.standard_normal((BLOCK, MAG_DRAWS))
+            self._baro_blk = self._rng_baro.standard_normal((BLOCK, BARO_DRAWS))
+            self._gps_blk = self._rng_gps.standard_normal((BLOCK, GPS_DRAWS))
+            self._fault_blk = self._rng_fault.random((BLOCK, FAULT_DRAWS))
+        if truth.shape != (TRUTH_SIZE,):
+            raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
+        out = np.empty(SENSOR_SIZE)
+        k = self._k
+        gps_n = self._gps_blk[i]
+        fault_u = self._fault_blk[i]
+        _sample_kernel(truth, k, self._dt, self.home.alt, self._imu_p, self._imu_s, self._imu_blk[i],
+                       self._field, self._mag_rnd, self._mag_blk[i], self._baro_p, self._baro_s,
+                       self._baro_blk[i], self._gps_z, gps_n, self._gps_phi, self._ring, self._modes,
+                       self._on, fault_u, self._p_flip, self._stuck, self._stuck_valid, out)
+        self._k = k + 1
+        gps_mode = int(self._modes[FAILURE_UNIT_SENSOR_GPS])
+        if self._gps_onset_us is None and gps_mode in (FAILURE_TYPE_WRONG, FAILURE_TYPE_GARBAGE):
+            self._gps_onset_us = t_us
+            self._gps_blackout_s = garbage_blackout_s(fault_u)
+        if t_us < self._next_gps_us:
+            return out, None
+        interval = self._gps_interval_us
+        self._next_gps_us = (t_us // interval + 1) * interval
+        j = (k - self._lag_n) % self._ring.shape[0] if k >= self._lag_n else 0
+        row = self._ring[j]
+        fix = gps_fix(self._params.gps, self.home, row[0:3], row[3:6], self._gps_z, gps_n)
+        if gps_mode == FAILURE_TYPE_OK:
+            self._gps_last_good = fix
+            return out, fix
+        since = 0.0 if self._gps_onset_us is None else (t_us - self._gps_onset_us) * 1e-6
+        reported = apply_gps_fault(gps_mode, fix, self._gps_last_good, bool(self._on[FAILURE_UNIT_SENSOR_GPS] >= 0.5),
+                                   since, self._gps_blackout_s, fault_u)
+        if gps_mode not in (FAILURE_TYPE_OFF, FAILURE_TYPE_STUCK):
+            self._gps_last_good = fix
+        return out, reported

@@ -30,7 +30,7 @@ setup-test: $(TEST_STAMP)
 demo: setup
 	$(PY) -m quadsim fly missions/square.txt --speedup 50 --out out/demo
 
-# Compiles every numba kernel of the simulator and the autopilot ahead (about 45 s once after
+# Compiles every numba kernel of the simulator and the autopilot ahead (about a minute once after
 # install; the cache then makes every start take under a second).
 warmup: setup
 	$(PY) -m quadsim warmup

@@ -42,6 +42,8 @@ from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, 
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
+from autopilot.estimation.params import EKF2_PARAMS, EkfParams
+from autopilot.estimation.source import EstimateSource
 from autopilot.mavlink.simlink import SimLink, truth_estimate
 from autopilot.mavlink.telemetry import Telemetry
 from autopilot.parameters import ParamError, ParamStore, f32
@@ -117,7 +119,9 @@ class LoopStats:
 
     steps: int = 0
     decode_ns: int = 0
-    """Reading and decoding the state datagram into an Estimate."""
+    """Reading and decoding the simulator's datagram (sensors, GPS, truth)."""
+    estimator_ns: int = 0
+    """EstimateSource.update: sensor health and the EKF."""
     step_ns: int = 0
     """FlightController.step."""
     answer_ns: int = 0
@@ -143,9 +147,10 @@ class LoopStats:
         n = max(self.steps, 1)
         wall = time.perf_counter() - self.started
         us = lambda ns: ns / n / 1000.0  # noqa: E731
-        busy = self.decode_ns + self.step_ns + self.answer_ns + self.telemetry_ns
+        busy = self.decode_ns + self.estimator_ns + self.step_ns + self.answer_ns + self.telemetry_ns
         return (
             f"{self.steps} control steps in {wall:.2f} s wall; per step: decode {us(self.decode_ns):.1f} us, "
+            f"estimator {us(self.estimator_ns):.1f} us, "
             f"flight.step {us(self.step_ns):.1f} us, answer {us(self.answer_ns):.1f} us, telemetry "
             f"{us(self.telemetry_ns):.1f} us (sum {us(busy):.1f} us), waiting {us(self.wait_ns):.1f} us; "
             f"{self.gcs_msgs} ground-station messages, {self.gcs_ns / max(self.gcs_msgs, 1) / 1000.0:.1f} us each; "
@@ -180,10 +185,13 @@ class AutopilotApp:
         self._wake_w.setblocking(False)
         self.selector.register(self._wake_r, selectors.EVENT_READ, "wake")
         vehicle = self.flight.settings.vehicle
+        self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate)
+        self.flight.prearm_check = self.nav.prearm_failure
+        self._position_valid = False
         self.sim = SimLink(
             self.sysid, config.sitl_port, host=config.sim_host, w_max=vehicle.w_max, g=vehicle.g,
-            sim_params=self.store.sim_items, on_origin=self.flight.set_home,
-            on_param_value=self._sim_param_value, on_health=self._sim_health,
+            sim_params=self.store.sim_items, on_origin=self._set_home,
+            on_param_value=self._sim_param_value, on_health=self._sim_health, on_failure_ack=self._failure_ack,
         )  # fmt: skip
         self.selector.register(self.sim.fileno(), selectors.EVENT_READ, "sim")
         try:
@@ -198,13 +206,14 @@ class AutopilotApp:
         )  # fmt: skip
         self.telemetry = Telemetry(
             self.flight, self.links.broadcast, self.send, self.sysid, COMPONENT_ID, self.profile,
-            sim_healthy=lambda: self.sim.healthy, mission=lambda: self.missions.mission,
+            sim_healthy=lambda: self.sim.healthy, mission=lambda: self.missions.mission, nav=self.nav,
         )  # fmt: skip
         self.params = ParamProtocol(self.store, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
                                     self.profile, on_change=self._param_changed)  # fmt: skip
         self.commands = CommandProtocol(self.flight, self.store, self.telemetry, self.send, self.links.broadcast,
                                         self.sysid, COMPONENT_ID, self.profile,
-                                        on_params_reset=self._params_reset)  # fmt: skip
+                                        on_params_reset=self._params_reset,
+                                        inject_failure=self.sim.inject_failure)  # fmt: skip
         if len(self.missions.mission.items) > 0:
             self.flight.set_mission(self.missions.mission)
         self._dispatch: dict[str, Any] = {}
@@ -227,9 +236,27 @@ class AutopilotApp:
         return (f"quad-autopilot vehicle {self.sysid} ({self.profile.name.lower()} profile): simulator "
                 f"{self.config.sim_host}:{self.config.sitl_port}, links {links}, state {self.state.path}")  # fmt: skip
 
+    def _ekf_params(self) -> EkfParams:
+        return EkfParams.from_store({d.name: self.store.get(d.name) for d in EKF2_PARAMS})
+
+    def _source(self) -> int:
+        return int(self.store.get("AHRS_EKF_TYPE"))
+
+    def _set_home(self, origin: Any) -> None:
+        self.flight.set_home(origin)
+        self.nav.set_home(origin)
+
+    def _failure_ack(self, ack: Any) -> None:
+        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+            self.telemetry.statustext(f"Simulator refused failure {ack.unit}/{ack.kind}: result {ack.result}",
+                                      mavlink.MAV_SEVERITY_WARNING)  # fmt: skip
+
     def _param_changed(self, name: str, value: float) -> None:
         if self.store.definition(name).relay_to_sitl:
             self.sim.relay_param(name, value)
+            return
+        if name.startswith("EKF2_") or name == "AHRS_EKF_TYPE":
+            self.nav.set_params(self._ekf_params(), self._source())
             return
         self.flight.update_settings(self.store.flight_settings())
         vehicle = self.flight.settings.vehicle
@@ -329,12 +356,16 @@ class AutopilotApp:
         stats.decode_ns += t1 - t0
         if frame is None:
             return
-        t_usec, est = frame.t_us, truth_estimate(frame, self.sim.g)  # flies on the simulator's truth
+        t_usec = frame.t_us
         flight = self.flight
         if t_usec < self._last_t_usec:
             self._sim_restarted()
         self._last_t_usec = t_usec
+        t_est = t1
         try:
+            est = self.nav.update(frame)
+            t_est = perf()
+            self._check_position(self.nav.position_valid)
             w = flight.step(est, time.monotonic())
         except Exception:  # noqa: BLE001 - a flight-code bug must not take the process and its links down
             w = self._step_failed()
@@ -347,9 +378,23 @@ class AutopilotApp:
             self._duty_failed("telemetry")
         t4 = perf()
         stats.steps += 1
-        stats.step_ns += t2 - t1
+        stats.estimator_ns += t_est - t1
+        stats.step_ns += t2 - t_est
         stats.answer_ns += t3 - t2
         stats.telemetry_ns += t4 - t3
+
+    def _check_position(self, valid: bool) -> None:
+        """Tell the flight code whether the position can be trusted; its loss in flight is a failsafe.
+
+        Sensor and estimator events (a failed sensor, a GPS glitch, a reset) go out as STATUSTEXT here,
+        on the step they happen.
+        """
+        for severity, text in self.nav.drain_events():
+            self.telemetry.statustext(text, severity)
+        self.flight.position_valid = valid
+        if self._position_valid and not valid and self.flight.armed:
+            self.flight.position_lost()
+        self._position_valid = valid
 
     def _sim_restarted(self) -> None:
         # A new simulator run (its clock went back): the vehicle is where that run put it, not where

@@ -2,6 +2,7 @@
 
     quad-autopilot --instance N [--out CONN ...] [--no-default-links] [--autopilot px4|generic]
                    [--state-dir DIR] [--wipe] [--sim-port P]
+                   [--no-signing] [--signing-trusted-link CONN|api|gcs ...]
 
 Exit status: 0 after SIGINT/SIGTERM, 2 for bad arguments, 1 if a link or the state folder
 cannot be opened.
@@ -76,6 +77,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start from default parameters and no mission: delete the stored ones first "
                    "(like sim_vehicle.py -w)")
     p.add_argument("--sim-port", type=_port, default=None, metavar="P", help="the SITL's UDP port (default 4560+N)")
+    p.add_argument("--no-signing", action="store_true",
+                   help="MAVLink 2 signing off for this run: the stored key is ignored (not deleted) and "
+                   "SETUP_SIGNING is refused")
+    p.add_argument("--signing-trusted-link", action="append", default=[], metavar="CONN",
+                   help="also accept SETUP_SIGNING on this link (a connection string as --out takes it, or "
+                   "'api' / 'gcs' for the default links); the loopback API link 127.0.0.1:14540+N always is "
+                   "(repeatable)")
     p.add_argument("--verbose", "-v", action="store_true", help="log more (link events, parameter relays)")
     return p  # fmt: skip
 
@@ -93,11 +101,12 @@ def link_endpoints(instance: int, default_links: bool, extra: list[Endpoint]) ->
 
 def wipe_state(state_dir: Path) -> list[str]:
     """Delete the stored parameters and mission of ``state_dir`` (sim_vehicle.py -w); the names deleted."""
-    from autopilot.mavlink.mission_protocol import MISSION_FILE
+    from autopilot.mavlink.mission_protocol import FENCE_FILE, MISSION_FILE, RALLY_FILE
+    from autopilot.mavlink.signing import SIGNING_FILE
     from autopilot.parameters import PARAMS_FILE
     from autopilot.storage import StateDir
 
-    return StateDir(state_dir).wipe((PARAMS_FILE, MISSION_FILE))
+    return StateDir(state_dir).wipe((PARAMS_FILE, MISSION_FILE, FENCE_FILE, RALLY_FILE, SIGNING_FILE))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,6 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     if not endpoints:
         parser.print_usage(sys.stderr)
         print("quad-autopilot: error: --no-default-links without --out leaves no ground-station link", file=sys.stderr)
+        return 2
+    from autopilot.mavlink.links import trusted_endpoints
+
+    try:
+        trusted = trusted_endpoints(args.instance, endpoints, args.signing_trusted_link)
+    except ValueError as exc:
+        parser.print_usage(sys.stderr)
+        print(f"quad-autopilot: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="quad-autopilot: %(levelname)s: %(message)s")  # fmt: skip
@@ -137,13 +154,35 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"quad-autopilot: error: {exc}", file=sys.stderr)
         return 1
+    signing = _enable_signing(app, trusted, enabled=not args.no_signing)
     print(app.describe(), file=sys.stderr, flush=True)
+    print(_signing_line(app, signing), file=sys.stderr, flush=True)
     status = app.run()
     sim = app.sim.stats
     print(f"quad-autopilot: stopped. {app.stats.summary()}; simulator link: {sim.states} states, "
           f"{sim.duplicates} re-sent, {sim.malformed} malformed, {sim.reconnects} (re)connections; "
           f"ground-station links: {app.links.malformed} malformed packets dropped", file=sys.stderr, flush=True)
+    print(f"quad-autopilot: signing: {signing.stats.summary()}", file=sys.stderr, flush=True)
     return status
+
+
+def _enable_signing(app, trusted, enabled: bool):
+    """MAVLink 2 signing on the app's links, with the key stored in its state folder (autopilot.mavlink.signing)."""
+    from autopilot.mavlink.signing import Signing, SigningKeyStore
+    from quadcore.wire.ports import AUTOPILOT_COMPONENT_ID
+
+    signing = Signing(SigningKeyStore(app.state), app.sysid, AUTOPILOT_COMPONENT_ID, enabled=enabled)
+    app.links.enable_signing(signing, trusted)
+    return signing
+
+
+def _signing_line(app, signing) -> str:
+    trusted = ", ".join(link.name for link in app.links.links if link.trusted) or "none"
+    if not signing.enabled:
+        state = "off for this run (--no-signing; a stored key is kept)"
+    else:
+        state = "on (key loaded from the state folder)" if signing.active else "off (no key; send SETUP_SIGNING)"
+    return f"quad-autopilot: MAVLink 2 signing {state}; SETUP_SIGNING accepted on: {trusted}"
 
 
 if __name__ == "__main__":  # pragma: no cover

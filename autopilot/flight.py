@@ -17,15 +17,28 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
-from typing import NamedTuple
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from autopilot.control.allocation import allocate
 from autopilot.estimation.estimate import Estimate
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
-from autopilot.mission import Mission, MissionItem, item_position_ned
+from autopilot.mission import (
+    CMD_DO_CHANGE_SPEED,
+    CMD_DO_JUMP,
+    CMD_DO_LAND_START,
+    CMD_NAV_LAND,
+    CMD_NAV_LOITER_TIME,
+    CMD_NAV_LOITER_UNLIM,
+    CMD_NAV_RETURN_TO_LAUNCH,
+    CMD_NAV_TAKEOFF,
+    CMD_NAV_WAYPOINT,
+    Mission,
+    MissionItem,
+    item_position_ned,
+)
 from autopilot.trajectory.jounce import Leg
 from quadcore.frames import GeoOrigin, model_from_ned, ned_from_model, wrap_pi
 from quadcore.model.params import VehicleParams
@@ -35,18 +48,11 @@ MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_FAILED = 4
+MAV_SEVERITY_CRITICAL = 2
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
 
-CMD_NAV_WAYPOINT = 16
-CMD_NAV_LOITER_UNLIM = 17
-CMD_NAV_LOITER_TIME = 19
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_JUMP = 177
-CMD_DO_CHANGE_SPEED = 178
 
 SATURATION_TAU_S = 0.5
 """Time constant, s, of the low-passed share of saturated control steps behind "Rotors saturated"."""
@@ -73,6 +79,10 @@ class LandedState(enum.IntEnum):
     IN_AIR = 2
     TAKEOFF = 3
     LANDING = 4
+
+
+_NEEDS_POSITION = frozenset({FlightMode.HOLD, FlightMode.MISSION, FlightMode.RETURN, FlightMode.TAKEOFF})
+"""Modes that hold or fly to positions: refused, and left by the failsafe, without a position estimate."""
 
 
 class MissionState(enum.IntEnum):
@@ -105,53 +115,43 @@ class Event:
     text: str = ""
 
 
-MISSION_GAINS = IntegratedPDGains(
-    K_x_P=1.85, K_x_D=2.0, K_x_DD=0.0, K_y_P=1.85, K_y_D=2.0, K_y_DD=0.0, K_z_P=2.0, K_z_D=2.5, K_z_DD=0.0,
-    K_phi_P=36.0, K_phi_D=12.0, K_theta_P=36.0, K_theta_D=12.0, K_psi_P=9.0, K_psi_D=6.0,
-    K_I=(0.5, 0.5, 0.5), integral_limit=10.0, K_att_I=20.0, att_integral_limit=2.0, feedforward=True,
-    tilt_max=math.radians(35.0),
-)  # fmt: skip
-"""The mission controller: Eq. 29-30's structure with gains for a 250 Hz loop (the MC_* defaults).
-
-Table 3's K_DD = 1 puts a step-to-step mode on the edge of stability (ERRATA Q2) and grows at 250 Hz;
-the attitude loop must be much faster than the position loop; the integral term rejects steady wind
-(K_I * integral_limit = 5 m/s^2 covers a 5 m/s wind's drag A v_w / m = 2.7 m/s^2 with room to spare).
-"""
-
-
 @dataclass(frozen=True)
 class FlightSettings:
-    """The autopilot's configuration, built from its parameters."""
+    """The autopilot's configuration, built from its parameters.
 
-    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    No defaults here: the parameter table (``autopilot.parameters``) is the one source of them,
+    and ``autopilot.parameters.default_flight_settings()`` builds this from it.
+    """
+
+    vehicle: VehicleParams
     """The vehicle model the autopilot believes (may differ from the plant)."""
-    gains: IntegratedPDGains = MISSION_GAINS
+    gains: IntegratedPDGains
     """Gains of the mission controller (Eq. 29-30 structure)."""
-    cruise_speed: float = 3.0
+    cruise_speed: float
     """Horizontal cruise speed of mission legs, m/s (MPC_XY_CRUISE)."""
-    max_speed: float = 6.0
+    max_speed: float
     """Upper bound for DO_CHANGE_SPEED, m/s (MPC_XY_VEL_MAX)."""
-    climb_speed: float = 2.0
+    climb_speed: float
     """Maximum climb rate, m/s (MPC_Z_VEL_MAX_UP)."""
-    descent_speed: float = 1.0
+    descent_speed: float
     """Maximum descent rate in flight, m/s (MPC_Z_VEL_MAX_DN)."""
-    acc_horizontal: float = 2.0
+    acc_horizontal: float
     """Peak horizontal acceleration of planned legs, m/s^2 (MPC_ACC_HOR)."""
-    acc_vertical: float = 1.5
+    acc_vertical: float
     """Peak vertical acceleration of planned legs, m/s^2 (MPC_ACC_VERT)."""
-    acceptance_radius: float = 1.0
+    acceptance_radius: float
     """Waypoint acceptance radius when the item gives none, m (NAV_ACC_RAD)."""
-    takeoff_alt: float = 2.5
+    takeoff_alt: float
     """Take-off altitude above home when none is given, m (MIS_TAKEOFF_ALT)."""
-    rtl_alt: float = 10.0
+    rtl_alt: float
     """Return altitude above home, m (RTL_RETURN_ALT)."""
-    land_speed: float = 0.7
+    land_speed: float
     """Final descent rate, m/s (MPC_LAND_SPEED)."""
-    disarm_land_delay: float = 2.0
+    disarm_land_delay: float
     """Auto-disarm delay after touchdown, s of sim time (COM_DISARM_LAND)."""
-    disarm_preflight_delay: float = 10.0
+    disarm_preflight_delay: float
     """Auto-disarm delay when armed on the ground and not taking off, s of sim time (COM_DISARM_PRFLT)."""
-    offboard_loss_timeout: float = 1.0
+    offboard_loss_timeout: float
     """Offboard setpoints older than this (sim and wall clock) end offboard flight, s (COM_OF_LOSS_T)."""
     idle_speed: float = 300.0
     """Rotor speed when armed on the ground, rad/s (spinning, far below lift-off)."""
@@ -289,11 +289,19 @@ class _Offboard(_Task):
         self._t_last = t
 
 
+def _no_objection() -> str:
+    return ""
+
+
 class FlightController:
     """Modes, missions and the control loop of one vehicle, on simulated time."""
 
     def __init__(self, settings: FlightSettings | None = None):
-        self.settings = settings or FlightSettings()
+        if settings is None:
+            from autopilot.parameters import default_flight_settings  # the table imports this module's types
+
+            settings = default_flight_settings()
+        self.settings = settings
         self._pd = IntegratedPD(self.settings.gains)
         self.armed = False
         self.mode = FlightMode.HOLD
@@ -326,6 +334,11 @@ class FlightController:
         self._wall_now: float | None = None
         self.sim_healthy = True
         """False while the simulator link is down (set by the app): no arming on a stale estimate."""
+        self.prearm_check: Callable[[], str] = _no_objection
+        """The estimator's and sensors' pre-arm checks (set by the app): '' or why arming is refused."""
+        self.position_valid = True
+        """The estimate's horizontal position can be trusted (set by the app each step). When it stops
+        being so in flight, the position-loss failsafe lands; modes that need a position are refused."""
         self.saturations = 0
         """Control steps whose thrust and torques the rotors could not all deliver (Eq. 24 infeasible)."""
         self._saturation_told = -math.inf
@@ -397,6 +410,8 @@ class FlightController:
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def set_mode(self, mode: FlightMode) -> CommandResult:
+        if mode in _NEEDS_POSITION and not self.position_valid and self.armed:
+            return CommandResult(MAV_RESULT_DENIED, f"{mode.value} denied: no valid position estimate")
         if mode is FlightMode.MISSION:
             if not self._mission_ready():
                 return CommandResult(MAV_RESULT_DENIED, "Mission mode denied: no mission uploaded")
@@ -746,7 +761,16 @@ class FlightController:
             return "home position not known"
         if self.landed_state is not LandedState.ON_GROUND:
             return "not on the ground"
-        return ""
+        return self.prearm_check()
+
+    def position_lost(self) -> None:
+        """Failsafe (PX4's position-loss action without RC): in Hold, Mission, Return or Takeoff, land
+        where the vehicle is, flying on dead reckoning meanwhile; other modes are left as they are
+        (Land already descends; offboard is the script's to handle)."""
+        if not self._flying() or self.mode not in _NEEDS_POSITION:
+            return
+        self._event("statustext", severity=MAV_SEVERITY_CRITICAL, text="Failsafe: position lost, landing")
+        self.land()
 
     def _flying(self) -> bool:
         return self.armed and self._task is not None
@@ -855,6 +879,10 @@ class FlightController:
             item = items[seq]
             if item.command == CMD_DO_CHANGE_SPEED:
                 self._change_speed(int(item.param1), item.param2)
+                self._event("item_reached", seq=seq)
+                seq += 1
+                continue
+            if item.command == CMD_DO_LAND_START:  # only a marker (MAVProxy's `land` starts after it)
                 self._event("item_reached", seq=seq)
                 seq += 1
                 continue

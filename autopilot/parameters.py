@@ -103,7 +103,11 @@ _TRK = (
 )
 
 _MC = (
-    # The mission controller: Eq. 29-30 structure with its own gains, integral action and feed-forward.
+    # The mission controller: Eq. 29-30 structure with its own gains, integral action and feed-forward,
+    # tuned for a 250 Hz loop. Table 3's K_DD = 1 puts a step-to-step mode on the edge of stability
+    # (ERRATA Q2) and grows at 250 Hz; the attitude loop must be much faster than the position loop; the
+    # integral term rejects steady wind (K_I * MC_I_LIM = 5 m/s^2 covers a 5 m/s wind's drag
+    # A v_w / m = 2.7 m/s^2 with room to spare).
     _gain("MC_XY_P", 1.85, "1/s^2", "Mission controller horizontal position P gain (Eq. 29 form)", "MC"),
     _gain("MC_XY_D", 2.0, "1/s", "Mission controller horizontal velocity D gain", "MC"),
     _gain("MC_XY_DD", 0.0, "", "Mission controller horizontal acceleration DD gain (ERRATA Q2)", "MC", 10.0),
@@ -432,4 +436,9 @@ def _coerce(d: ParamDef, value: object) -> float:
     return min(max(v, d.min), d.max)
 
 
-__all__ = ["INT32", "PARAMS", "PARAMS_FILE", "ParamDef", "ParamError", "ParamStore", "REAL32"]
+def default_flight_settings() -> FlightSettings:
+    """The flight settings every parameter at its default gives (the table is their one source)."""
+    return ParamStore(None).flight_settings()
+
+
+__all__ = ["default_flight_settings", "INT32", "PARAMS", "PARAMS_FILE", "ParamDef", "ParamError", "ParamStore", "REAL32"]

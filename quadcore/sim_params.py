@@ -112,6 +112,17 @@ SIM_PARAMS: tuple[SimParamDef, ...] = (
     _P("SIM_GPS1_GLTCH_X", 0.0, -1.0, 1.0, "deg", "GPS glitch: offset added to the reported latitude"),
     _P("SIM_GPS1_GLTCH_Y", 0.0, -1.0, 1.0, "deg", "GPS glitch: offset added to the reported longitude"),
     _P("SIM_GPS1_GLTCH_Z", 0.0, -1000.0, 1000.0, "m", "GPS glitch: offset added to the reported altitude (up)"),
+    # Battery (sitl.battery): ArduPilot's SIM_BATT_VOLTAGE and SIM_BATT_CAP_AH (0 = unlimited);
+    # the others are not in ArduPilot. Defaults: a 3S 3 Ah pack, about 12.7 min of hover.
+    _P("SIM_BATT_VOLTAGE", 12.6, 1.0, 100.0, "V", "Battery open-circuit voltage when full"),
+    _P("SIM_BATT_CAP_AH", 3.0, 0.0, 1000.0, "Ah",
+       "Battery capacity; 0 = unlimited (constant voltage, no drain)"),
+    _P("SIM_BATT_CELLS", 3.0, 1.0, 14.0, "", "Battery cells in series (per-cell voltages) (not in ArduPilot)",
+       integer=True),
+    _P("SIM_BATT_RES_OHM", 0.04, 0.0, 1.0, "Ohm", "Battery internal resistance, whole pack (not in ArduPilot)"),
+    _P("SIM_BATT_EFF", 0.75, 0.1, 1.0, "",
+       "Motor and ESC efficiency: rotor shaft power b w^3 over electrical power (not in ArduPilot)"),
+    _P("SIM_BATT_AVION_A", 0.5, 0.0, 20.0, "A", "Battery current of the avionics (not in ArduPilot)"),
     _P("SIM_SPEEDUP", 1.0, 0.0, 1000.0, "", "Simulation speed-up over the wall clock (0 = as fast as possible)"),
 )
 """The simulator parameters, in the order PARAM_REQUEST_LIST reports them."""

@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     down.add_argument("--timeout", type=float, default=15.0, help="wall seconds to wait for the vehicle (default 15)")
 
     sub.add_parser("reproduce", help="reproduce the paper's experiments (quad-sim reproduce --help)", add_help=False)
-    sub.add_parser("warmup", help="compile the simulator and autopilot code ahead (about 45 s, once after install)",
+    sub.add_parser("warmup", help="compile the simulator and autopilot code ahead (about a minute, once after install)",
                    description="Start a vehicle at full speed, fly a 2 m hop and stop: every numba kernel is then "
                                "compiled and cached, so later starts take under a second.")
     return parser

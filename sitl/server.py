@@ -50,7 +50,7 @@ from quadcore.wire.simlink import (
 from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
-from quadcore.wire.simlink import _geodetic, geodetic_constants
+from sitl.sensors.suite import SensorParams, SensorSuite
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 """HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle: the environment clock starts on the first one."""
@@ -139,76 +139,6 @@ def _observe(x, xdot, form, g, truth, eta, R):
     eta[0] = phi
     eta[1] = theta
     eta[2] = psi
-
-
-# ---------------------------------------------------------------- exact sensors (until sitl.sensors lands)
-
-_EXACT_MAG_NED = (0.2297, 0.0509, -0.5290)
-"""Earth's field used by the exact stand-in, gauss NED: roughly the WMM field at the default home (CMAC)."""
-_GPS_PERIOD_US = 200_000
-"""The exact stand-in's GPS rate: 5 Hz, a fix in every period whose time is a multiple of this."""
-
-
-@njit(cache=True, error_model="numpy")
-def _exact_sample(truth, home_alt, geo, mag_ned, sensors, gps):
-    """Ideal sensors of the truth: accelerometer = specific force, gyroscope = body rates, the field
-    in the body axes, ISA pressure and temperature at the altitude; the GPS vector of the position."""
-    for i in range(3):
-        sensors[L.SENSOR_ACC + i] = truth[L.TRUTH_SF + i]
-        sensors[L.SENSOR_GYRO + i] = truth[L.TRUTH_RATE + i]
-    qw, qx, qy, qz = truth[L.TRUTH_Q], truth[L.TRUTH_Q + 1], truth[L.TRUTH_Q + 2], truth[L.TRUTH_Q + 3]
-    # m_frd = R^T m_ned, R the FRD -> NED rotation of the quaternion.
-    r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)
-    r10, r11, r12 = 2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)
-    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-    mn, me, md = mag_ned[0], mag_ned[1], mag_ned[2]
-    sensors[L.SENSOR_MAG] = r00 * mn + r10 * me + r20 * md
-    sensors[L.SENSOR_MAG + 1] = r01 * mn + r11 * me + r21 * md
-    sensors[L.SENSOR_MAG + 2] = r02 * mn + r12 * me + r22 * md
-    h = home_alt - truth[L.TRUTH_POS + 2]
-    sensors[L.SENSOR_PRESS] = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588  # ISA troposphere, hPa
-    sensors[L.SENSOR_PALT] = h
-    sensors[L.SENSOR_TEMP] = 15.0 - 6.5e-3 * h
-    sensors[L.SENSOR_FIELDS] = L.FIELD_ALL
-    lat, lon, alt = _geodetic(geo, truth[L.TRUTH_POS], truth[L.TRUTH_POS + 1], truth[L.TRUTH_POS + 2])
-    vn, ve, vd = truth[L.TRUTH_VEL], truth[L.TRUTH_VEL + 1], truth[L.TRUTH_VEL + 2]
-    gps[L.GPS_FIX] = 3.0
-    gps[L.GPS_LAT], gps[L.GPS_LON], gps[L.GPS_ALT] = lat, lon, alt
-    gps[L.GPS_EPH], gps[L.GPS_EPV] = 0.0, 0.0
-    gps[L.GPS_VEL_NED], gps[L.GPS_VEL_NED + 1], gps[L.GPS_VEL_NED + 2] = vn, ve, vd
-    gps[L.GPS_SATS] = 10.0
-    gps[L.GPS_COG] = math.degrees(math.atan2(ve, vn)) % 360.0
-    gps[L.GPS_SPEED] = math.hypot(vn, ve)
-
-
-@dataclass(frozen=True)
-class SensorParams:
-    """The exact stand-in's parameters: none (every SIM_* sensor setting is ignored)."""
-
-    @classmethod
-    def from_sim_params(cls, values) -> "SensorParams":
-        return cls()
-
-
-class SensorSuite:
-    """Exact sensors computed from the truth, with sitl.sensors.suite.SensorSuite's interface."""
-
-    def __init__(self, params: SensorParams, seed: np.random.SeedSequence, home: GeoOrigin, period_us: int):
-        self._home_alt = float(home.alt)
-        self._geo = geodetic_constants(home)
-        self._mag = np.array(_EXACT_MAG_NED)
-        self._sensors = np.zeros(L.SENSOR_SIZE)
-        self._gps = np.zeros(L.GPS_SIZE)
-
-    def set_params(self, params: SensorParams) -> None:
-        pass
-
-    def inject(self, unit: int, kind: int, instance: int = 0) -> None:
-        raise ValueError(f"the exact sensors cannot fail (unit {unit}, type {kind})")
-
-    def sample(self, t_us: int, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        _exact_sample(truth, self._home_alt, self._geo, self._mag, self._sensors, self._gps)
-        return self._sensors, (self._gps if t_us % _GPS_PERIOD_US == 0 else None)
 
 
 @dataclass(frozen=True)
@@ -350,6 +280,7 @@ class SimServer:
         self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)), random_from_start=False)
         self.environment.set_param("SIM_SPEEDUP", config.speedup)
         self._sensor_params = SensorParams.from_sim_params(self.environment.param_values())
+        self._sensor_names = _sensor_param_names()
         self.sensors = SensorSuite(self._sensor_params, sensor_seq, config.home, config.period_us)
         self._motors_off = 0  # bit i: rotor i + 1 failed by MAV_CMD_INJECT_FAILURE (no thrust, no drag torque)
         options = ModelOptions(formulation=config.formulation, ground=True)
@@ -594,10 +525,13 @@ class SimServer:
         if applied:
             for text in applied:
                 self._say(f"scenario: {text}")
+            sensors = False
             for name, value in self.environment.param_values().items():
                 if before[name] != value:  # keep the autopilot's copy of the SIM_* table in step
                     self._send_param(name, value)
-            self._sync_sensor_params()
+                    sensors = sensors or name in self._sensor_names
+            if sensors:
+                self._sync_sensor_params()
         self._sync_speedup()  # a ramp may move SIM_SPEEDUP without an event
 
     def _refresh_state(self) -> None:
@@ -676,7 +610,8 @@ class SimServer:
             self._warn(f"PARAM_SET rejected: {exc}")
             value = self.environment.get_param(msg.name)
         self._sync_speedup()
-        self._sync_sensor_params()
+        if msg.name in self._sensor_names:
+            self._sync_sensor_params()
         self._send_param(msg.name, value)
 
     def _sync_sensor_params(self) -> None:
@@ -733,12 +668,29 @@ class SimServer:
                 except ValueError as exc:
                     self._warn(f"failure injection not supported: {exc}")
             if result == mavlink.MAV_RESULT_ACCEPTED:
-                self._say(f"t = {self._time_usec / 1e6:.3f} s: failure {_FAILURE_UNIT_NAMES[unit]} "
-                          f"{'ok' if kind == mavlink.FAILURE_TYPE_OK else f'type {kind}'} instance {instance}"
-                          + (f" (motors off: {self._motors_off:04b})" if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR
-                             else ""))  # fmt: skip
+                entry = mavlink.enums["FAILURE_TYPE"].get(kind)
+                kind_name = entry.name.removeprefix("FAILURE_TYPE_").lower() if entry is not None else str(kind)
+                self._say(f"t = {self._time_usec / 1e6:.3f} s: failure {_FAILURE_UNIT_NAMES[unit]} {kind_name} "
+                          f"instance {instance}" + (f" (motors off: {self._motors_off:04b})"
+                                                    if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR else ""))  # fmt: skip
         if self._peer is not None:
             self._send(self.encoder.command_ack(msg.command, result, msg.source_system, msg.source_component))
+
+
+def _sensor_param_names() -> frozenset[str]:
+    """The SIM_* names the sensors read: those whose change changes SensorParams.from_sim_params.
+
+    Found by trying each parameter at another valid value, so that the server needs no list of its
+    own (the sensor models own their parameters); a scenario ramp of a wind parameter then costs
+    no SensorParams rebuild (~13 us) per period.
+    """
+    base = SensorParams.from_sim_params({})
+    names = []
+    for d in SIM_PARAMS:
+        other = d.max if d.max != d.default else d.min
+        if SensorParams.from_sim_params({d.name: other}) != base:
+            names.append(d.name)
+    return frozenset(names)
 
 
 def _sanitize(c: float) -> float:

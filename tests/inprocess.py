@@ -13,6 +13,7 @@ import numpy as np
 
 from autopilot.estimation.estimate import Estimate
 from autopilot.flight import FlightController, FlightMode, FlightSettings
+from autopilot.parameters import default_flight_settings
 from quadcore.frames import DEFAULT_HOME
 from quadcore.model.quadmodel import QuadModel
 from quadcore.model.params import ModelOptions, VehicleParams
@@ -46,7 +47,7 @@ class Flight:
 def make_flight(plant: VehicleParams | None = None, settings: FlightSettings | None = None, period: float = 0.004) -> Flight:
     model = QuadModel(plant or VehicleParams(), ModelOptions(ground=True), dt=0.001)
     model.reset(w=np.zeros(4))
-    fc = FlightController(settings or FlightSettings())
+    fc = FlightController(settings or default_flight_settings())
     fc.set_home(DEFAULT_HOME)
     flight = Flight(model, fc, period)
     flight.run(0.1)

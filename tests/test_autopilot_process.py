@@ -1,8 +1,8 @@
 """The autopilot process (``python -m autopilot``): its links, the simulator link, telemetry and main loop.
 
 Unit tests drive the pieces on real loopback sockets with the real flight controller (no mocks):
-the simulator-link decoder against ``quadcore.frames`` and ``quadcore.wire.simlink``'s encoder, the geodetic fast
-path against pymap3d, the link layer's framing, and the telemetry schedule on simulated time.
+the geodetic fast path against pymap3d, the link layer's framing, and the telemetry schedule on
+simulated time (the simulator link's codec and SimLink: tests/test_simlink_codec.py).
 
 Process tests start the real SITL (``python -m sitl --instance K --speedup 0``) and the autopilot
 (``python -m autopilot --instance K --no-default-links --out udpout:127.0.0.1:PORT``) as
@@ -42,7 +42,6 @@ from autopilot.mavlink.links import (
     parse_endpoint,
 )
 from autopilot.mavlink.modes import Profile, px4_custom_mode
-from autopilot.mavlink.simlink import SimLink, _model_state
 from autopilot.mavlink.telemetry import (
     DEFAULT_INTERVALS_US,
     PX4_FLIGHT_SW_VERSION,
@@ -52,9 +51,8 @@ from autopilot.mavlink.telemetry import (
     ProtocolVersionMessage,
     Telemetry,
 )
-from quadcore.model.equations import rotation_matrix
-from quadcore.frames import DEFAULT_HOME, GeoOrigin, body_from_frd, model_from_euler_ned, model_from_ned
-from quadcore.wire.simlink import LinkDecoder, LinkEncoder
+from quadcore.frames import DEFAULT_HOME, GeoOrigin
+from tests.test_simlink_codec import FakeSitl, rest_period
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402 - the dialect the vehicle speaks
 
@@ -74,29 +72,6 @@ pytestmark = pytest.mark.timeout(600)
 # ============================================================================ unit: simulator link
 
 
-def test_model_state_matches_sitl_frames():
-    """The compiled decoder applies exactly the frames of docs/conventions.md (quadcore.frames) and Eq. 3."""
-    rng = np.random.default_rng(7)
-    g = 9.81
-    for _ in range(200):
-        acc, gyro, pos, vel = (rng.normal(0, 5, 3) for _ in range(4))
-        roll, pitch = rng.uniform(-1.2, 1.2, 2)
-        yaw = rng.uniform(-math.pi, math.pi)
-        v = _model_state(*acc, *gyro, roll, pitch, yaw, *pos, *vel, g)
-        eta = model_from_euler_ned(roll, pitch, yaw)
-        f_body = body_from_frd(acc)
-        expected_acc = rotation_matrix(eta[0], eta[1], eta[2]) @ f_body + np.array([0.0, 0.0, -g])
-        np.testing.assert_allclose(v[0:3], model_from_ned(pos), atol=1e-12)
-        np.testing.assert_allclose(v[3:6], model_from_ned(vel), atol=1e-12)
-        np.testing.assert_allclose(v[6:9], expected_acc, atol=1e-12)
-        np.testing.assert_allclose(v[9:12], eta, atol=1e-12)
-        np.testing.assert_allclose(v[12:15], body_from_frd(gyro), atol=1e-12)
-    # At rest and level the accelerometer reads (0, 0, -g) in FRD: zero acceleration.
-    np.testing.assert_allclose(_model_state(0, 0, -g, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, g)[6:9], 0.0, atol=1e-12)
-    # yaw = -pi is psi = +pi (wrapped to (-pi, pi]), as quadcore.frames does it.
-    assert _model_state(0, 0, -g, 0, 0, 0, 0, 0, -math.pi, 0, 0, 0, 0, 0, 0, g)[11] == pytest.approx(math.pi)
-
-
 def test_local_geodetic_matches_pymap3d():
     rng = np.random.default_rng(3)
     for home in (DEFAULT_HOME, GeoOrigin(78.2, 15.6, 10.0), GeoOrigin(-0.5, -179.9, 3500.0)):
@@ -107,138 +82,6 @@ def test_local_geodetic_matches_pymap3d():
             ref = home.to_geodetic(ned)
             assert abs(lat - ref[0]) < 1e-10 and abs((lon - ref[1] + 180) % 360 - 180) < 1e-10
             assert abs(alt - ref[2]) < 1e-6
-
-
-class FakeSitl:
-    """The SITL's end of the simulator link, framed by the SITL's own encoder (quadcore.wire.simlink)."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(2.0)
-        self.port = self.sock.getsockname()[1]
-        self.enc = LinkEncoder(61)
-        self.dec = LinkDecoder()
-
-    def send(self, data: bytes, to: tuple) -> None:
-        self.sock.sendto(data, to)
-
-    def receive(self) -> list:
-        data, _ = self.sock.recvfrom(65535)
-        return self.dec.decode(data)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-def _read_when_ready(link: SimLink, timeout: float = 2.0):
-    """Wait for the link's socket to be readable, then read one datagram, as the app's loop does."""
-    sel = selectors.DefaultSelector()
-    sel.register(link.fileno(), selectors.EVENT_READ)
-    try:
-        assert sel.select(timeout), "nothing arrived on the simulator link"
-        return link.read()
-    finally:
-        sel.close()
-
-
-@pytest.fixture
-def sim_pair():
-    sitl = FakeSitl()
-    origins, values, health = [], [], []
-    link = SimLink(61, sitl.port, w_max=1000.0, sim_params=lambda: [("SIM_WIND_SPD", 3.0), ("SIM_SPEEDUP", 1.0)],
-                   on_origin=origins.append, on_param_value=lambda n, v: values.append((n, v)),
-                   on_health=health.append)  # fmt: skip
-    addr = link._sock.getsockname()
-    try:
-        yield sitl, link, addr, origins, values, health
-    finally:
-        link.close()
-        sitl.close()
-
-
-def test_simlink_state_answer_origin_and_reconnect_push(sim_pair):
-    sitl, link, addr, origins, values, health = sim_pair
-    sitl.send(sitl.enc.heartbeat_origin(0, DEFAULT_HOME), addr)
-    assert _read_when_ready(link) is None and origins == [DEFAULT_HOME]
-    # roll 0.1, pitch 0.2, yaw 0.3 rad; position / velocity NED; accelerometer at hover.
-    obs = [0.0, 0.0, -9.81, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3, 1.0, 2.0, -3.0, 0.4, 0.5, 0.6]
-    sitl.send(sitl.enc.state(123_456_000, obs), addr)
-    t_usec, est = _read_when_ready(link)
-    assert t_usec == 123_456_000 and est.t == pytest.approx(123.456)
-    np.testing.assert_allclose(est.xi, [1.0, -2.0, 3.0], atol=1e-6)  # float32 on the wire
-    np.testing.assert_allclose(est.xi_dot, [0.4, -0.5, -0.6], atol=1e-6)
-    np.testing.assert_allclose(est.eta, [0.1, -0.2, -0.3], atol=1e-6)
-    np.testing.assert_allclose(est.nu, [0.01, -0.02, -0.03], atol=1e-6)
-    assert health == [True] and link.healthy
-    # The first state is a (re)connection: SIM_WIND_SPD is pushed, SIM_SPEEDUP is read from the SITL.
-    pushed = [sitl.receive() for _ in range(2)]
-    kinds = sorted(type(m[0]).__name__ + ":" + m[0].name for m in pushed)
-    assert kinds == ["ParamRequestRead:SIM_SPEEDUP", "ParamSet:SIM_WIND_SPD"]
-    link.answer(t_usec, np.array([500.0, 1000.0, 1500.0, float("nan")]), armed=True)
-    (ctrl,) = sitl.receive()
-    assert ctrl.time_usec == 123_456_000 and ctrl.mode == 128 and ctrl.flags == 1
-    assert ctrl.controls == pytest.approx((0.5, 1.0, 1.0, 0.0))  # clipped to [0, 1]; NaN = rotor off
-    # The SITL's PARAM_VALUE reaches the callback and settles the relay.
-    sitl.send(sitl.enc.param_value("SIM_WIND_SPD", 3.0, 20, 0), addr)
-    assert _read_when_ready(link) is None and values == [("SIM_WIND_SPD", 3.0)]
-    assert "SIM_WIND_SPD" not in link._pending
-
-
-def test_simlink_duplicate_state_answered_again_not_stepped(sim_pair):
-    sitl, link, addr, *_ = sim_pair
-    state = sitl.enc.state(4000, [0.0, 0.0, -9.81] + [0.0] * 12)
-    sitl.send(state, addr)
-    t_usec, _ = _read_when_ready(link)
-    for _ in range(2):  # the reconnection push
-        sitl.receive()
-    link.answer(t_usec, np.full(4, 400.0), armed=False)
-    first = sitl.receive()
-    sitl.send(state, addr)  # the SITL re-sends after 0.5 s without (or with a lost) answer
-    assert _read_when_ready(link) is None
-    assert sitl.receive() == first and link.stats.duplicates == 1 and link.stats.states == 1
-
-
-def test_simlink_drops_and_counts_malformed(sim_pair):
-    sitl, link, addr, *_ = sim_pair
-    good = sitl.enc.state(8000, [0.0, 0.0, -9.81] + [0.0] * 12)
-    bad_crc = bytearray(good)
-    bad_crc[20] ^= 0xFF
-    for junk in (b"\x00garbage", good[:30], bytes(bad_crc), good[: len(good) // 3 * 2]):
-        sitl.send(junk, addr)
-        assert _read_when_ready(link) is None
-    assert link.stats.malformed >= 4 and link.stats.states == 0
-    sitl.send(good, addr)
-    assert _read_when_ready(link)[0] == 8000
-
-
-def test_simlink_health_and_parameter_retry():
-    now = [100.0]
-    sitl = FakeSitl()
-    health = []
-    link = SimLink(61, sitl.port, on_health=health.append, clock=lambda: now[0])
-    try:
-        addr = link._sock.getsockname()
-        link.tick()
-        assert sitl.receive() == [] and sitl.dec.ignored == 1  # the hello HEARTBEAT: the SITL waits for one
-        sitl.send(sitl.enc.state(4000, [0.0, 0.0, -9.81] + [0.0] * 12), addr)
-        _read_when_ready(link)
-        link.relay_param("SIM_ENGINE_MUL", 0.5)
-        (first,) = sitl.receive()
-        now[0] += 0.3
-        link.tick()  # within PARAM_RETRY_S: nothing re-sent
-        now[0] += 0.3
-        sitl.send(sitl.enc.state(8000, [0.0, 0.0, -9.81] + [0.0] * 12), addr)
-        _read_when_ready(link)
-        link.tick()  # 0.6 s without PARAM_VALUE: sent again
-        (again,) = sitl.receive()
-        assert first.name == again.name == "SIM_ENGINE_MUL" and again.value == pytest.approx(0.5)
-        now[0] += 1.01
-        link.tick()
-        assert health == [True, False] and not link.healthy
-    finally:
-        link.close()
-        sitl.close()
 
 
 # ============================================================================ unit: links
@@ -423,7 +266,7 @@ def test_health_bits_follow_simulator_and_home():
     bits = tel.sys_status().onboard_control_sensors_health
     assert bits & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO and not bits & mavlink.MAV_SYS_STATUS_SENSOR_GPS
     assert not bits & mavlink.MAV_SYS_STATUS_PREARM_CHECK  # no home yet: not ready to arm
-    assert tel.gps_raw_int().fix_type == mavlink.GPS_FIX_TYPE_NO_FIX and tel.global_position_int() is None
+    assert tel.gps_raw_int().fix_type == mavlink.GPS_FIX_TYPE_NO_GPS and tel.global_position_int() is None  # no receiver sample yet
     fc.set_home(DEFAULT_HOME)
     assert tel.sys_status().onboard_control_sensors_health == HEALTHY
     hb = tel.heartbeat()
@@ -437,7 +280,7 @@ def test_set_interval_and_request_semantics():
     assert tel.set_interval(att, 200_000) == mavlink.MAV_RESULT_ACCEPTED and tel.interval(att) == 200_000
     assert tel.set_interval(att, -1) == mavlink.MAV_RESULT_ACCEPTED and tel.interval(att) == -1
     assert tel.set_interval(att, 0) == mavlink.MAV_RESULT_ACCEPTED and tel.interval(att) == 50_000
-    assert tel.set_interval(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 10_000) == mavlink.MAV_RESULT_DENIED
+    assert tel.set_interval(mavlink.MAVLINK_MSG_ID_SCALED_IMU2, 10_000) == mavlink.MAV_RESULT_DENIED
     assert tel.set_interval(att, -5) == mavlink.MAV_RESULT_DENIED
     assert tel.interval(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME) == -1  # available, off by default
     rec.msgs.clear()
@@ -452,7 +295,7 @@ def test_set_interval_and_request_semantics():
     assert tel.request(mavlink.MAVLINK_MSG_ID_HOME_POSITION, "link") == mavlink.MAV_RESULT_ACCEPTED
     assert rec.msgs[-1].latitude == round(DEFAULT_HOME.lat * 1e7)
     assert tel.request(300, "link") == mavlink.MAV_RESULT_ACCEPTED and rec.msgs[-1].max_version == 200
-    for unsupported in (435, 395, 397, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
+    for unsupported in (435, 395, 397, mavlink.MAVLINK_MSG_ID_SCALED_IMU2):
         assert tel.request(unsupported, "link") == mavlink.MAV_RESULT_UNSUPPORTED
     _, no_home, _ = _fly_telemetry(0.1, home=None)
     assert no_home.request(mavlink.MAVLINK_MSG_ID_HOME_POSITION, "link") == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
@@ -540,7 +383,7 @@ def test_app_wiring_in_process(tmp_path):
         data, ap_sim_addr = sitl.sock.recvfrom(65535)  # the hello HEARTBEAT: the autopilot introduces itself
         sitl.send(sitl.enc.heartbeat_origin(0, DEFAULT_HOME), ap_sim_addr)
         for step in range(3):
-            sitl.send(sitl.enc.state(step * 4000, [0.0, 0.0, -9.81] + [0.0] * 12), ap_sim_addr)
+            sitl.send(rest_period(sitl.enc, step * 4000), ap_sim_addr)
             while True:
                 answers = [m for m in sitl.receive() if type(m).__name__ == "ActuatorControls"]
                 if answers:
@@ -790,7 +633,7 @@ def test_set_message_interval_changes_a_rate(vehicle):
         ack, seen = vehicle.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_MESSAGE_INTERVAL, att)
         assert ack.result == 0
         assert any(m.get_type() == "MESSAGE_INTERVAL" and (m.message_id, m.interval_us) == (att, 100_000) for m in seen)
-        ack, _ = vehicle.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 10_000)
+        ack, _ = vehicle.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SCALED_IMU2, 10_000)
         assert ack.result == mavlink.MAV_RESULT_DENIED
     finally:
         for msg_id in (att, bat):
@@ -825,7 +668,8 @@ def test_health_home_and_position_once_ready(vehicle):
     home = last["HOME_POSITION"]
     assert (home.latitude, home.longitude, home.altitude) == (-353632610, 1491652300, 584000)
     gpi = last["GLOBAL_POSITION_INT"]
-    assert abs(gpi.lat - home.latitude) <= 2 and abs(gpi.lon - home.longitude) <= 2  # on the ground at home
+    # On the ground at home, as the estimator has it: within the GPS receiver's error (0.5 m = 45e-7 deg).
+    assert abs(gpi.lat - home.latitude) <= 45 and abs(gpi.lon - home.longitude) <= 55
     assert abs(gpi.relative_alt) < 100 and abs(gpi.alt - 584000) < 100  # mm
     assert last["GPS_RAW_INT"].fix_type == mavlink.GPS_FIX_TYPE_3D_FIX
     assert last["EXTENDED_SYS_STATE"].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -915,134 +759,3 @@ def test_simulator_loss_and_recovery(tmp_path):
             sitl.stop()
     assert status == 0, f"autopilot exit status {status} after SIGINT\n{ap.tail()}"
 
-
-# ---------------------------------------------------------------------------- the state datagram's fast path
-
-
-def _frames(datagram: bytes) -> list[bytes]:
-    """The unsigned MAVLink 2 frames of a datagram, split by their length bytes."""
-    out, pos = [], 0
-    while pos < len(datagram):
-        end = pos + 12 + datagram[pos + 1]
-        out.append(datagram[pos:end])
-        pos = end
-    return out
-
-
-def _parse_frame_by_frame(link: SimLink, data: bytes, monkeypatch) -> tuple:
-    """``link._parse(data)`` with the compiled path switched off: the reference it must agree with."""
-    with monkeypatch.context() as m:
-        m.setattr(simlink_module, "_COMPILED_STATE", False)
-        return link._parse(data)
-
-
-def _same_state(a: tuple, b: tuple) -> None:
-    """Two (time_usec, Estimate) results are identical, every float bit for bit."""
-    assert a[0] == b[0] and type(a[0]) is int and type(b[0]) is int
-    ea, eb = a[1], b[1]
-    assert ea.t == eb.t and ea.t_us == eb.t_us == a[0]
-    for name in ("xi", "xi_dot", "xi_ddot", "eta", "nu"):
-        va, vb = getattr(ea, name), getattr(eb, name)
-        assert va.dtype == vb.dtype == np.float64 and va.tobytes() == vb.tobytes(), name
-
-
-import autopilot.mavlink.simlink as simlink_module  # noqa: E402 - the module whose switch the reference flips
-from autopilot.mavlink.simlink import _decode_state  # noqa: E402
-from quadcore.wire.fastmav import Framer  # noqa: E402
-
-
-def test_state_fast_path_is_the_frame_by_frame_decode_bit_for_bit(monkeypatch):
-    """Random states, many with zeros at the payloads' ends (MAVLink 2 truncates them): identical results."""
-    rng = np.random.default_rng(20240611)
-    enc = LinkEncoder(61)
-    link = SimLink(61, 40999)
-    truncated = Counter()
-    sizes = (63, 28, 28)  # HIGHRES_IMU, ATTITUDE, LOCAL_POSITION_NED payloads untruncated
-    try:
-        for k in range(1500):
-            v = rng.normal(0.0, 10.0 ** rng.integers(-3, 4), 15)
-            kind = k % 6
-            if kind == 1:
-                v[9:15] = 0.0  # position and velocity zero: LOCAL_POSITION_NED cut to its time
-            elif kind == 2:
-                v[rng.integers(0, 15) :] = 0.0  # zeros from a random field on
-            elif kind == 3:
-                v[:] = 0.0
-            elif kind == 4:  # float32's extremes: largest, subnormal, negative zero
-                v[rng.integers(0, 15, 4)] = rng.choice([3.4e38, -3.4e38, 1e-40, -1e-42, -0.0], 4)
-            t_us = int(rng.choice([0, 1000 * int(rng.integers(0, 10**7)), int(rng.integers(0, 2**63))]))
-            data = enc.state(t_us, v)
-            for i, frame in enumerate(_frames(data)):
-                truncated[i] += frame[1] < sizes[i]
-            ok, fast_t, fast_v = _decode_state(np.frombuffer(data, np.uint8), link.g)
-            assert ok and fast_t == t_us
-            ref = _parse_frame_by_frame(link, data, monkeypatch)
-            assert fast_v.tobytes() == np.concatenate([ref[1].xi, ref[1].xi_dot, ref[1].xi_ddot, ref[1].eta,
-                                                       ref[1].nu]).tobytes()  # fmt: skip
-            _same_state(link._parse(data), ref)
-        # ATTITUDE's own rates and times differ from HIGHRES_IMU's: the gyroscope is what both paths read.
-        att = Framer(mavlink.MAVLink_attitude_message).frame(7, 61, 25, 999, 0.1, 0.2, 0.3, 9.0, -8.0, 7.0)
-        for _ in range(20):
-            imu, _, lpos = _frames(enc.state(int(rng.integers(0, 2**40)), rng.normal(0.0, 3.0, 15)))
-            data = imu + att + lpos
-            assert _decode_state(np.frombuffer(data, np.uint8), link.g)[0]
-            ref = _parse_frame_by_frame(link, data, monkeypatch)
-            _same_state(link._parse(data), ref)
-            gyro = np.array(struct.unpack_from("<3f", imu, 10 + 20), np.float64)  # after time_usec, 3 accel
-            np.testing.assert_array_equal(ref[1].nu, body_from_frd(gyro))
-        # Non-finite fields (framed by struct on the SITL side) decode alike too.
-        data = enc.state(4000, [math.nan, math.inf, -math.inf] + [0.5] * 12)
-        assert _decode_state(np.frombuffer(data, np.uint8), link.g)[0]
-        _same_state(link._parse(data), _parse_frame_by_frame(link, data, monkeypatch))
-    finally:
-        link.close()
-    assert link.stats.malformed == 0 and link.stats.other == 0
-    # The truncation cases really occurred for each message (IMU always: its trailing id is 0).
-    assert truncated[0] == 1500 and truncated[1] >= 250 and truncated[2] >= 500, truncated
-
-
-def test_state_fast_path_rejects_other_datagrams_and_the_fallback_is_unchanged(monkeypatch):
-    """Corrupted, cut, reordered, signed or mixed datagrams: the compiled check says no, _parse acts as before."""
-    enc = LinkEncoder(61)
-    good = enc.state(12_000, [0.1, -0.2, -9.7, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3, 1.0, 2.0, -3.0, 0.4, 0.5, 0.6])
-    imu, att, lpos = _frames(good)
-
-    def flipped(at: int) -> bytes:
-        b = bytearray(good)
-        b[at] ^= 0x10
-        return bytes(b)
-
-    signed = bytearray(att)
-    signed[2] = 0x01  # incompat flags: signed (no signature follows, and the CRC no longer matches)
-    cases = {
-        # name: (datagram, state expected from the fallback, malformed counted by the fallback)
-        "imu payload": (flipped(20), False, 2),  # bad CRC, then a state without its IMU part
-        "att crc": (flipped(len(imu) + len(att) - 1), False, 2),
-        "lpos msgid": (flipped(len(imu) + len(att) + 7), False, 2),
-        "magic": (flipped(0), False, 1),  # nothing after a bad first byte is parsed
-        "cut": (good[:-1], False, 2),
-        "cut header": (good[: len(imu) + 5], False, 2),
-        "empty": (b"", False, 0),
-        "trailing byte": (good + b"\x00", True, 1),
-        "reordered": (att + imu + lpos, True, 0),
-        "duplicate part": (imu + att + att + lpos, True, 0),
-        "signed": (imu + bytes(signed) + lpos, False, 3),  # its CRC, the bytes after, no state
-        "with origin": (enc.heartbeat_origin(0, DEFAULT_HOME) + good, True, 0),
-    }
-    fast, ref = SimLink(61, 40998), SimLink(61, 40997)
-    try:
-        assert _decode_state(np.frombuffer(good, np.uint8), fast.g)[0]
-        reference_state = fast._parse(good)
-        for name, (data, has_state, malformed) in cases.items():
-            assert not _decode_state(np.frombuffer(data, np.uint8), fast.g)[0], name
-            before = fast.stats.malformed, ref.stats.malformed
-            got, want = fast._parse(data), _parse_frame_by_frame(ref, data, monkeypatch)
-            assert fast.stats.malformed - before[0] == ref.stats.malformed - before[1] == malformed, name
-            assert (got is not None) == (want is not None) == has_state, name
-            if has_state:
-                _same_state(got, want)
-                _same_state(got, reference_state)  # the same state whatever its packaging
-        assert fast.stats == ref.stats and fast.origin == ref.origin == DEFAULT_HOME
-    finally:
-        fast.close()
-        ref.close()

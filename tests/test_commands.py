@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 
@@ -20,7 +21,7 @@ from autopilot.mavlink.modes import (
     encode,
     px4_custom_mode,
 )
-from autopilot.parameters import ParamStore
+from autopilot.parameters import ParamStore, default_flight_settings
 from quadcore.frames import DEFAULT_HOME, ned_from_model
 
 NAN = math.nan
@@ -487,7 +488,7 @@ def test_mavproxy_land_is_do_land_start_and_flies_the_landing_sequence():
     h = Harness()
     ack = h.long(mavlink.MAV_CMD_DO_LAND_START, target=(1, 0))
     assert ack.result == DENIED and h.flight.calls == []
-    assert "mode land" in "".join(h.texts())  # says what to type instead
+    assert "long NAV_LAND" in "".join(h.texts())  # says what to type instead
     h.flight.mission = _Mission(16, 16, mavlink.MAV_CMD_DO_LAND_START, 16, 21)
     assert h.long(mavlink.MAV_CMD_DO_LAND_START, target=(1, 0)).result == OK
     assert h.flight.calls == [("start_mission", 3)]  # Mission mode from the item after the marker, as PX4
@@ -564,7 +565,7 @@ def test_a_payload_beyond_the_rotors_is_still_reported():
 
     p = VehicleParams()
     heavy = p.replace(m=1.3 * 4 * p.k * p.w_max**2 / p.g)  # hover needs 130 % of the rotors' full thrust
-    f = make_flight(plant=heavy, settings=FlightSettings(vehicle=heavy))  # VEH_MASS set to the loaded mass
+    f = make_flight(plant=heavy, settings=dataclasses.replace(default_flight_settings(), vehicle=heavy))  # VEH_MASS set to the loaded mass
     assert f.fc.takeoff(3.0).result == 0 and f.fc.arm().result == 0
     f.run(3)
     texts = _saturation_texts(f)

@@ -15,6 +15,14 @@ def _samples(tx):
         tx.local_position_ned_encode(4000, 1.0, -2.0, -3.0, 0.0, 0.0, 0.0),
         tx.hil_actuator_controls_encode(4000, controls, 128, 1),
         tx.heartbeat_encode(2, 12, 29, 0x04040000, 3),
+        # The simulator link's other messages (the per-period ones: tests/test_simlink_codec.py).
+        tx.hil_sensor_encode(4000, 0.1, -0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.05, -0.5, 1013.2, 0, 584.0, 15.0, 0x1BFF, 0),
+        tx.hil_state_quaternion_encode(4000, [1, 0, 0, 0], 0.1, 0.2, 0.3, -353632610, 1491652300, 584000, 10, -20,
+                                       30, 0, 0, 0, 0, -1001),
+        tx.hil_gps_encode(4000, 3, -353632610, 1491652300, 584000, 15, 30, 150, 100, -100, 5, 9000, 10, 0, 0),
+        tx.gps_global_origin_encode(-353632610, 1491652300, 584000, 4000),
+        tx.command_long_encode(1, 25, 420, 0, 101, 1, 1, 0, 0, 0, 0),
+        tx.command_ack_encode(420, 0, 0, 0, 1, 1),
     ]
 
 

@@ -9,7 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.flight import MISSION_GAINS, FlightMode, FlightSettings, LandedState, MissionState
+from autopilot.flight import FlightMode, LandedState, MissionState
+from autopilot.parameters import default_flight_settings
+
+DEFAULTS = default_flight_settings()
+MISSION_GAINS = DEFAULTS.gains
 from autopilot.mission import load_wpl
 from quadcore.model import dynamics as dyn
 from tests.inprocess import make_flight
@@ -46,7 +50,7 @@ def test_steady_wind_needs_the_integral_term():
     with_i = fly_square(wind_model_y=5.0)
     assert reached(with_i) == [0, 1, 2, 3, 4, 5]
     pd_only = dataclasses.replace(MISSION_GAINS, K_I=(0.0, 0.0, 0.0))
-    without = make_flight(settings=FlightSettings(gains=pd_only))
+    without = make_flight(settings=dataclasses.replace(DEFAULTS, gains=pd_only))
     without.model.env[dyn.E_WIND + 1] = 5.0
     without.fc.takeoff(5.0)
     without.fc.arm()
@@ -70,7 +74,7 @@ def test_weak_rotor_is_taken_up_by_the_attitude_integral():
     f.run(12)
     assert np.linalg.norm(f.model.xi - [0.0, 0.0, 5.0]) < 1.0
     assert abs(f.model.eta[1]) < math.radians(1.0)
-    no_i = make_flight(settings=FlightSettings(gains=dataclasses.replace(MISSION_GAINS, K_att_I=0.0)))
+    no_i = make_flight(settings=dataclasses.replace(DEFAULTS, gains=dataclasses.replace(MISSION_GAINS, K_att_I=0.0)))
     no_i.fc.takeoff(5.0)
     no_i.fc.arm()
     no_i.run(8)

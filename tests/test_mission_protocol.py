@@ -451,13 +451,14 @@ def test_clear_all(h, mission_type):
 
 
 @pytest.mark.parametrize("mission_type", [1, 2])
-def test_fence_and_rally_are_empty_and_not_uploadable(h, mission_type):
+def test_fence_and_rally_lists_are_apart_from_the_mission(h, mission_type):
+    # Their own protocol tests are in tests/test_fence_rally_protocol.py; here: the mission is untouched.
     upload(h, square())
     h.feed(M.MAVLink_mission_request_list_message(SYSID, 1, mission_type))
     (count,) = h.take()
     assert (count.count, count.mission_type) == (0, mission_type)
     h.feed(M.MAVLink_mission_count_message(SYSID, 1, 3, mission_type))
-    assert [(a.type, a.mission_type) for a in acks(h.take())] == [(M.MAV_MISSION_UNSUPPORTED, mission_type)]
+    assert [(r.get_type(), r.seq, r.mission_type) for r in h.take()] == [("MISSION_REQUEST_INT", 0, mission_type)]
     h.feed(M.MAVLink_mission_count_message(SYSID, 1, 0, mission_type))
     h.feed(M.MAVLink_mission_clear_all_message(SYSID, 1, mission_type))
     assert [a.type for a in acks(h.take())] == [M.MAV_MISSION_ACCEPTED] * 2

@@ -12,9 +12,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol, decode_value, encode_value
-from autopilot.parameters import INT32, PARAMS, PARAMS_FILE, REAL32, ParamDef, ParamError, ParamStore
+from autopilot.parameters import INT32, PARAMS, PARAMS_FILE, REAL32, ParamDef, ParamError, ParamStore, default_flight_settings
 from autopilot.storage import StateDir
-from sitl.environment import SIM_PARAMS
+from quadcore.sim_params import SIM_PARAMS
 from quadcore.model.params import VehicleParams
 
 GCS = (255, 190)
@@ -383,7 +383,16 @@ def test_trigger_set_calls_on_change_every_time():
     assert [v.param_value for v in h.values("SIM_SHOVE_TIME")] == [300.0, 300.0, 0.0]
 
 
-def test_default_parameters_give_the_flight_controllers_default_settings():
-    from autopilot.flight import FlightSettings
+def test_default_flight_settings_come_from_the_parameter_table():
+    """One source of defaults: the settings a FlightController gets by default are the table's values."""
+    from autopilot.flight import FlightController
 
-    assert ParamStore(None).flight_settings().gains == FlightSettings().gains
+    table = {d.name: d.default for d in PARAMS}
+    s = FlightController().settings
+    assert s == default_flight_settings()
+    assert s.cruise_speed == table["MPC_XY_CRUISE"] and s.takeoff_alt == table["MIS_TAKEOFF_ALT"]
+    assert s.gains.K_x_P == table["MC_XY_P"] and s.gains.K_att_I == table["MC_ATT_I"]
+    assert s.vehicle.m == table["VEH_MASS"]
+    store = ParamStore(None)
+    store.set("MPC_XY_CRUISE", 4.5, persist=False)
+    assert store.flight_settings().cruise_speed == 4.5 != default_flight_settings().cruise_speed

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import warnings
 from pathlib import Path
 
 import pytest
@@ -232,8 +233,10 @@ def test_vehicle_upload_download_file_round_trip(tmp_path):
         for what, n, want in (("geofence", result.fence_items, 9), ("rally points", result.rally_items, 2)):
             # Either the vehicle keeps it (FENCE / RALLY support) or it says no, and we say so.
             assert n == want or any(f"refused the {what}" in r for r in result.refused), result
-        with pytest.warns(PlanWarning, match="refused the geofence") if result.refused else _no_warning():
-            gcs.upload_mission(fenced)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            gcs.upload_mission(fenced)  # the fixture's helper: one PlanWarning per refused part, never silence
+        assert [(w.category, str(w.message)) for w in caught] == [(PlanWarning, r) for r in result.refused]
         got = gcs.download_plan()
         assert got.mission.items == original.items
         assert got.home is not None and abs(got.home[0] - -35.363261) < 1e-6
@@ -252,14 +255,6 @@ def test_vehicle_upload_download_file_round_trip(tmp_path):
             assert load_plan_or_wpl(tmp_path / name)[0].items == original.items
     doc = json.loads((tmp_path / "saved.plan").read_text())
     assert doc["mission"]["plannedHomePosition"][:2] == pytest.approx([-35.363261, 149.16523], abs=1e-6)
-
-
-class _no_warning:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_wpl_written_from_a_plan_loads_in_the_vehicle_loader(tmp_path):

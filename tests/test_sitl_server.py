@@ -24,7 +24,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.environment import SIM_PARAMS
-from quadcore.frames import GeoOrigin, euler_ned_from_model
+from quadcore.frames import euler_ned_from_model
 from quadcore.wire import sim_layout as L
 from quadcore.wire.simlink import ActuatorControls, LinkDecoder, ParamRequestList, ParamRequestRead, ParamSet
 from quadcore.model.quadmodel import QuadModel
@@ -449,8 +449,10 @@ def test_same_seed_same_flight_at_any_speedup(sitl_factory, tmp_path):
     assert walls[1] >= 0.6 / 5 * 0.95  # speedup 5 paces: 0.6 s of sim time in >= 0.12 s
     # The turbulence did act, and it is the seed's: the undisturbed flight has vy = 0.
     assert abs(states_vy(flights[0][-1])) > 1e-3
-    assert flights[2][:26] == flights[0][:26]  # identical until the scenario turns the wind on at 0.1 s
-    assert flights[2][60] != flights[0][60]
+    truth = [[payloads[1:4] for payloads in f] for f in flights]  # HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED
+    assert truth[2][:26] == truth[0][:26]  # identical until the scenario turns the wind on at 0.1 s
+    assert truth[2][60] != truth[0][60]
+    assert flights[2][0][0] != flights[0][0][0]  # the sensors' noise is the seed's from the start (HIL_SENSOR)
 
 
 def states_vy(payloads: tuple[bytes, ...]) -> float:
@@ -600,8 +602,9 @@ def test_motor_failure_follows_px4_instances():
 def test_injected_motor_failure_drops_the_vehicle_and_ok_restores_it(sitl_factory):
     sitl, ap = sitl_factory(12)
     state = ap.fly(ap.connect(), 5)[-1]
-    state = ap.fly(state, 100, controls=lambda k: (HOVER * 1.05,) * 4)[-1]  # climbing
-    assert state.pos.vz < -0.2
+    climb = lambda k: (HOVER * 1.1,) * 4  # noqa: E731 - 1.21 times the weight
+    state = ap.fly(state, 250, controls=climb)[-1]  # 1 s: climbing at about 2 m/s
+    assert state.pos.vz < -1.5
 
     def command(unit: int, kind: int, instance: int, cmd: int = 420) -> int:
         ap.acks.clear()
@@ -619,20 +622,20 @@ def test_injected_motor_failure_drops_the_vehicle_and_ok_restores_it(sitl_factor
     assert command(motor, mavlink.FAILURE_TYPE_OFF, 9) == mavlink.MAV_RESULT_DENIED
     assert command(mavlink.FAILURE_UNIT_SYSTEM_BATTERY, mavlink.FAILURE_TYPE_OFF, 0) == mavlink.MAV_RESULT_UNSUPPORTED
     assert command(0, 0, 0, cmd=mavlink.MAV_CMD_DO_SET_SERVO) == mavlink.MAV_RESULT_UNSUPPORTED
-    # Rotor 1 gives no thrust any more: with the same commands the vehicle now sinks and tumbles.
-    states = ap.fly(state, 100, controls=lambda k: (HOVER * 1.05,) * 4)
-    assert states[-1].pos.vz > state.pos.vz + 1.0
+    # Rotor 1 gives no thrust any more: with the same commands the climb slows and the vehicle tumbles.
+    states = ap.fly(state, 50, controls=climb)
+    assert states[-1].pos.vz > state.pos.vz + 0.1  # NED: less upward speed (healthy, it would gain 0.4 m/s)
     assert abs(states[-1].att.roll) + abs(states[-1].att.pitch) > 0.1
-    thrust_3 = 3.0 * PARAMS.k * (float(np.float32(HOVER * 1.05)) * PARAMS.w_max) ** 2
-    assert states[0].hsq.zacc * 9.80665e-3 == pytest.approx(-(thrust_3 + PARAMS.Az * state.pos.vz) / PARAMS.m,
+    w = float(np.float32(HOVER * 1.1)) * PARAMS.w_max
+    thrust_3 = 3.0 * PARAMS.k * w * w
+    assert states[0].hsq.zacc * 9.80665e-3 == pytest.approx(-(thrust_3 + PARAMS.Az * states[0].pos.vz) / PARAMS.m,
                                                              abs=0.05)  # fmt: skip
     assert command(motor, mavlink.FAILURE_TYPE_OK, 0) == mavlink.MAV_RESULT_ACCEPTED
-    s = ap.fly(states[-1], 1, controls=lambda k: (HOVER * 1.05,) * 4)[0]
-    w = float(np.float32(HOVER * 1.05)) * PARAMS.w_max
-    # Four rotors again (thrust along body z; the tumbling vehicle's drag adds its part).
-    assert s.hsq.zacc * 9.80665e-3 < -(4.0 * PARAMS.k * w * w) / PARAMS.m + 1.0
+    s = ap.fly(states[-1], 1, controls=climb)[0]
+    # Four rotors again: 11.9 m/s^2 of thrust along body z against 8.9 with three (drag: < 1).
+    assert s.hsq.zacc * 9.80665e-3 < -10.4
     assert sitl.stop() == 0
-    assert "failure motor type 1 instance 1" in sitl.stderr() and "commands 5" in sitl.stderr().splitlines()[-1]
+    assert "failure motor off instance 1" in sitl.stderr() and "commands 6" in sitl.stderr().splitlines()[-1]
 
 
 def test_autopilot_link_health_with_a_real_simulator(sitl_factory):
@@ -681,3 +684,37 @@ def test_autopilot_link_health_with_a_real_simulator(sitl_factory):
     finally:
         sel.close()
         link.close()
+
+
+def test_sim_sensor_parameters_reach_the_sensors_at_the_next_period():
+    """PARAM_SET SIM_GPS1_HZ = 10: the receiver's fixes come twice as often from then on."""
+    server = SimServer(ServerConfig(instance=free_instance(41)))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(5.0)
+    server._peer = sink.getsockname()
+    parser = mavlink.MAVLink(None)
+
+    def fixes(periods: int) -> int:
+        n = 0
+        for _ in range(periods):
+            server._advance(np.zeros(4), armed=False)
+            while True:
+                kinds = [m.get_type() for m in parser.parse_buffer(sink.recv(65535)) or []]
+                if kinds[:1] == ["HIL_SENSOR"]:
+                    break
+            n += kinds[-1] == "HIL_GPS"
+        return n
+
+    try:
+        assert server.sensors.params.gps.hz == 5
+        assert fixes(250) == 5  # 1 s at the default 5 Hz
+        server._on_param_set(ParamSet(server.config.system_id, 25, "SIM_GPS1_HZ", 10.0, 9))
+        assert server.sensors.params.gps.hz == 10 and server.counters.param_sets == 1
+        assert fixes(250) >= 9  # the fix already scheduled on the 5 Hz grid comes first
+        assert fixes(250) == 10
+        server._on_param_set(ParamSet(server.config.system_id, 25, "SIM_WIND_SPD", 3.0, 9))  # not a sensor's
+        assert server.sensors.params.gps.hz == 10 and "SIM_WIND_SPD" not in server._sensor_names
+    finally:
+        server.close()
+        sink.close()

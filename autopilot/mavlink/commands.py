@@ -42,6 +42,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.flight import CommandResult, FlightMode
+from autopilot.mavlink import failure_injection
 from autopilot.mavlink.modes import Profile, decode_do_set_mode, decode_set_mode, describe
 from autopilot.parameters import ParamStore
 from quadcore.frames import ned_from_model
@@ -162,13 +163,17 @@ class CommandProtocol:
         profile: Profile = Profile.PX4,
         clock: Callable[[], float] = time.monotonic,
         on_params_reset: Callable[[list[str]], None] | None = None,
+        inject_failure: Callable[[int, int, int], None] | None = None,
     ) -> None:
         """``flight``: the FlightController (interfaces B); ``telemetry``: has ``set_interval`` and ``request``.
 
         ``on_params_reset``: called with the names a PREFLIGHT_STORAGE reset changed, to apply them
         (relay SIM_* to the simulator, new flight settings) and re-send their PARAM_VALUEs.
+        ``inject_failure(unit, type, instance)``: relays an accepted MAV_CMD_INJECT_FAILURE to the
+        simulator, which applies it (None: the command is UNSUPPORTED, there is nothing to fail).
         """
         self._on_params_reset = on_params_reset
+        self._inject_failure = inject_failure
         self.flight = flight
         self.store = store
         self.telemetry = telemetry
@@ -200,6 +205,7 @@ class CommandProtocol:
             mavlink.MAV_CMD_GET_HOME_POSITION: lambda c, link: self._request(MSG_HOME_POSITION, link),
             mavlink.MAV_CMD_DO_LAND_START: self._land_start,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._preflight_storage,
+            mavlink.MAV_CMD_INJECT_FAILURE: self._inject,
             mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: lambda c, link: CommandResult(
                 UNSUPPORTED, "Reboot/shutdown not supported: restart the autopilot process"
             ),
@@ -332,9 +338,19 @@ class CommandProtocol:
         if marker is None or marker + 1 >= len(items):
             return CommandResult(
                 DENIED, "Land denied: the mission has no landing sequence (DO_LAND_START); "
-                "type `mode land` to land here or `rtl` to return home"
+                "to land here send NAV_LAND (MAVProxy: long NAV_LAND 0 0 0 0 0 0 0), to return home "
+                "NAV_RETURN_TO_LAUNCH (long NAV_RETURN_TO_LAUNCH 0 0 0 0 0 0 0)"
             )
         return self.flight.start_mission(marker + 1)
+
+    def _inject(self, cmd: _Cmd, link: Any) -> CommandResult:
+        """MAV_CMD_INJECT_FAILURE: checked as PX4 checks it (SYS_FAILURE_EN), applied by the simulator."""
+        if self._inject_failure is None:
+            return CommandResult(UNSUPPORTED, "Failure injection needs the simulator")
+        result, text = failure_injection.check(cmd.p1, cmd.p2, cmd.p3, self.store.get("SYS_FAILURE_EN") >= 1)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self._inject_failure(int(cmd.p1), int(cmd.p2), int(cmd.p3))
+        return CommandResult(result, text)
 
     def _preflight_storage(self, cmd: _Cmd, link: Any) -> CommandResult:
         """MAV_CMD_PREFLIGHT_STORAGE: param1 0 read, 1 write, 2 reset to defaults (common.xml, PX4).

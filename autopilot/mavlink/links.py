@@ -17,6 +17,11 @@ own packets (ground stations measure loss per link from them). Reading is
 non-blocking and driven by the application's selector. A datagram (or stream
 bytes) that is not valid MAVLink is dropped and counted in ``stats.malformed``;
 a UDP datagram is parsed on its own, so a cut frame cannot spoil the next one.
+
+MAVLink 2 signing (``autopilot.mavlink.signing``) sits here too, once
+``LinkSet.enable_signing`` is called: with a key every frame sent is signed (link id =
+the link's index), every message read is checked before the application sees it, and
+SETUP_SIGNING is handled here and never reaches the application.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.mavlink.signing import Signing, Verdict, setup_target_ok, statustext
 from quadcore.wire.ports import API_BASE_PORT, GCS_PORT
 from quadcore.wire.fastmav import IFLAG_SIGNED, MAGIC_V2, resequence
 
@@ -108,6 +114,28 @@ def default_endpoints(instance: int) -> list[Endpoint]:
     return [Endpoint("udpout", "127.0.0.1", GCS_PORT), Endpoint("udpout", "127.0.0.1", API_BASE_PORT + instance)]
 
 
+def trusted_endpoints(instance: int, endpoints: Iterable[Endpoint], names: Iterable[str] = ()) -> frozenset[Endpoint]:
+    """The links on which SETUP_SIGNING is accepted: the loopback API link, plus those ``names`` names.
+
+    By default that is every opened endpoint on 127.x.x.x (or ``localhost``) at port 14540 + N,
+    the API link that pymavlink scripts and MAVSDK use (opened by default or with ``--out``).
+    A name is a connection string as ``--out`` takes it (``udpin:127.0.0.1:14600``), or ``api`` /
+    ``gcs`` for the default links; ValueError if it names no opened link.
+    """
+    opened = list(endpoints)
+    api_port = API_BASE_PORT + instance
+    trusted = {ep for ep in opened if ep.port == api_port and (ep.host.startswith("127.") or ep.host == "localhost")}
+    defaults = default_endpoints(instance)
+    for name in names:
+        alias = {"gcs": defaults[0], "api": defaults[1]}.get(name.strip().lower())
+        ep = alias if alias is not None else parse_endpoint(name)
+        if ep not in opened:
+            raise ValueError(f"--signing-trusted-link {name}: no such link is open (links: "
+                             f"{', '.join(map(str, opened)) or 'none'})")  # fmt: skip
+        trusted.add(ep)
+    return frozenset(trusted)
+
+
 def _resolve(ep: Endpoint) -> tuple[str, int]:
     try:
         info = socket.getaddrinfo(ep.host, ep.port, socket.AF_INET, socket.SOCK_DGRAM)
@@ -164,6 +192,12 @@ class Link:
         """Wall-clock (time.monotonic) time of the last HEARTBEAT of type GCS on this link."""
         self.gcs_systems: dict[int, float] = {}
         """System id of each ground station heard on this link -> time of its last HEARTBEAT."""
+        self.signing: Signing | None = None
+        """The vehicle's signing state, shared by all links (set by ``LinkSet.enable_signing``)."""
+        self.link_id = 0
+        """This link's id in the signature block (its index in the LinkSet)."""
+        self.trusted = False
+        """SETUP_SIGNING is accepted on this link."""
 
     # what the application calls
 
@@ -178,6 +212,9 @@ class Link:
     def send(self, msg) -> None:
         """Pack ``msg`` with this link's encoder (its next sequence number) and send it."""
         buf = msg.pack(self.mav)
+        signing = self.signing
+        if signing is not None and signing.active and buf[0] == MAGIC_V2:
+            buf = signing.sign(buf, self.mav.seq, bytes((msg.crc_extra,)), self.link_id)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         self.write(buf)
 
@@ -488,7 +525,23 @@ class LinkSet:
         self.links = list(links)
         self._selector = selector
         self._registered: dict[socket.socket, Link] = {}
+        self.signing: Signing | None = None
+        """MAVLink 2 signing of every link; None until ``enable_signing`` (then nothing is signed or checked)."""
+        for i, link in enumerate(self.links):
+            link.link_id = i & 0xFF
         self.sync()
+
+    def enable_signing(self, signing: Signing, trusted: Iterable[Endpoint]) -> None:
+        """Sign and check on every link with ``signing``; SETUP_SIGNING is accepted on the ``trusted`` endpoints.
+
+        ``signing`` may be inactive (no key yet, or ``--no-signing``): SETUP_SIGNING is still
+        handled here (accepted on a trusted link, answered with a STATUSTEXT), never passed on.
+        """
+        trusted = set(trusted)
+        self.signing = signing
+        for link in self.links:
+            link.signing = signing
+            link.trusted = link.endpoint in trusted
 
     def sync(self) -> None:
         """Make the selector watch exactly the links' current sockets (TCP clients come and go)."""
@@ -509,14 +562,47 @@ class LinkSet:
                 self._registered[sock] = link
 
     def read(self, sock: socket.socket, link: Link) -> list:
-        """Messages from a readable socket of ``link``; keeps the selector in step with TCP clients."""
+        """Messages from a readable socket of ``link``; keeps the selector in step with TCP clients.
+
+        With signing enabled, only the messages the signing rules accept come back, and
+        SETUP_SIGNING is handled here.
+        """
         if isinstance(link, UdpLink):  # one fixed socket
-            return link.read(sock)
-        before = len(link.sockets())
-        msgs = link.read(sock)
-        if len(link.sockets()) != before:
-            self.sync()
-        return msgs
+            msgs = link.read(sock)
+        else:
+            before = len(link.sockets())
+            msgs = link.read(sock)
+            if len(link.sockets()) != before:
+                self.sync()
+        if self.signing is None or not msgs:
+            return msgs
+        return self._signing_filter(msgs, link, self.signing)
+
+    def _signing_filter(self, msgs: list, link: Link, signing: Signing) -> list:
+        out = []
+        for msg in msgs:
+            if signing.active:
+                verdict = signing.check(msg, link.trusted)
+                if not verdict.accepted:
+                    if signing.first_refusal(link.name, msg, verdict):
+                        log.warning("signing: refused %s %s from %d/%d on link %s (further ones are only counted)",
+                                    verdict.value, msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(),
+                                    link.name)  # fmt: skip
+                    continue
+            if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
+                self._setup_signing(msg, link, signing)
+                continue
+            out.append(msg)
+        return out
+
+    def _setup_signing(self, msg, link: Link, signing: Signing) -> None:
+        if not setup_target_ok(msg, signing.sysid, signing.compid):
+            return  # another vehicle's key is none of our business (and must not be echoed)
+        accepted, text = signing.setup(msg, link.trusted)
+        # The secret key itself is never logged (the spec: keep it out of logs).
+        log.warning("signing: SETUP_SIGNING from %d/%d on link %s %s: %s", msg.get_srcSystem(),
+                    msg.get_srcComponent(), link.name, "accepted" if accepted else "refused", text)  # fmt: skip
+        link.send(statustext(text, mavlink.MAV_SEVERITY_NOTICE if accepted else mavlink.MAV_SEVERITY_WARNING))
 
     def broadcast(self, msg) -> None:
         """Send ``msg`` on every link, each with its own sequence number.
@@ -526,6 +612,10 @@ class LinkSet:
         """
         links = self.links
         if not links:
+            return
+        signing = self.signing
+        if signing is not None and signing.active:
+            self._broadcast_signed(msg, signing)
             return
         first = links[0]
         buf = msg.pack(first.mav)
@@ -546,8 +636,26 @@ class LinkSet:
             mav.seq = (mav.seq + 1) & 0xFF
             link.write(bytes(frame))
 
+    def _broadcast_signed(self, msg, signing: Signing) -> None:
+        # A signature covers the header, sequence number included, so a signed frame cannot be
+        # re-sequenced: the message is packed once unsigned and each link's copy signed on its own
+        # (its sequence number, link id and timestamp), which is also what patching the seq would cost.
+        links = self.links
+        buf = msg.pack(links[0].mav)
+        if buf[0] != MAGIC_V2:  # pragma: no cover - the v20 dialect always frames MAVLink 2
+            for link in links:
+                link.send(msg)
+            return
+        extra = bytes((msg.crc_extra,))
+        for link in links:
+            mav = link.mav
+            link.write(signing.sign(buf, mav.seq, extra, link.link_id))
+            mav.seq = (mav.seq + 1) & 0xFF
+
     def tick(self, now: float) -> None:
-        """Wall-clock duties of every link."""
+        """Wall-clock duties of every link (and of signing: the persisted timestamp reserve)."""
+        if self.signing is not None:
+            self.signing.tick()
         changed = False
         for link in self.links:
             before = len(link.sockets())
@@ -565,6 +673,9 @@ class LinkSet:
         self._registered.clear()
         for link in self.links:
             link.close()
+        if self.signing is not None:
+            self.signing.close()
+            self.signing = None
 
     @property
     def malformed(self) -> int:

@@ -21,8 +21,16 @@ The rules ground stations depend on (docs/ground-stations.md 1.3, 2.6, 3.1, 4):
 - Time-outs run on the wall clock (docs/conventions.md, Time): a waited-for item is re-requested after
   250 ms up to 5 times, then the upload is cancelled. A download has no final-ACK requirement
   (MAVProxy never sends one): it returns to idle after 1.5 s without a request.
-- Geofence and rally points are not supported: their download is empty, their upload of
-  count > 0 is refused with MAV_MISSION_UNSUPPORTED, their clear is accepted.
+- Three lists, one per mission_type: MISSION (0), FENCE (1: MAV_CMD_NAV_FENCE_*, checked by
+  autopilot.navigation.geofence) and RALLY (2: MAV_CMD_NAV_RALLY_POINT, autopilot.navigation.rally),
+  each uploaded, downloaded, cleared (MISSION_CLEAR_ALL with its type, or ALL) and persisted on its
+  own (mission.json, fence.json, rally.json in the state folder), as PX4's mavlink_mission.cpp does.
+  A fence is checked item by item on receipt and as a whole after the last item (polygons closed,
+  vertex counts consistent); a refused list gets its MAV_MISSION_RESULT and the stored one stays.
+- The one-upload-at-a-time rule spans the three types (PX4's _transfer_in_progress): while QGC
+  uploads its Plan's fence, a second ground station's rally upload is denied too. PX4 answers
+  such an intruder with MAV_MISSION_ERROR; MAV_MISSION_DENIED is used here because it says what
+  happened (the guide's "operation denied"), and the intruder may retry after the transfer.
 
 pymavlink 2.4.50's dialects predate the opaque_id / mission_id extension fields (MAVLink
 common.xml, 2024), so MISSION_COUNT, MISSION_ACK and MISSION_CURRENT are sent through small
@@ -45,6 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mission import (
     Mission,
+    MissionItem,
     check_item,
     check_mission,
     item_from_message,
@@ -54,11 +63,18 @@ from autopilot.mission import (
     to_float_message,
     to_int_message,
 )
+from autopilot.navigation.geofence import Fence, check_fence_item
+from autopilot.navigation.items import ItemListError
+from autopilot.navigation.rally import RallyPoint, check_rally_item, rally_from_items
 
 log = logging.getLogger(__name__)
 
 MISSION_FILE = "mission.json"
 """Name of the stored mission in the state folder."""
+FENCE_FILE = "fence.json"
+"""Name of the stored geofence (its FENCE items) in the state folder."""
+RALLY_FILE = "rally.json"
+"""Name of the stored rally points (their RALLY items) in the state folder."""
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -150,6 +166,12 @@ def opaque_id_of(msg: Any) -> int:
 # ---------------------------------------------------------------- the protocol
 
 
+LIST_TYPES = (MISSION, FENCE, RALLY)
+"""The mission_types the vehicle stores a list of."""
+_FILES = {MISSION: MISSION_FILE, FENCE: FENCE_FILE, RALLY: RALLY_FILE}
+_NAMES = {MISSION: "mission", FENCE: "geofence", RALLY: "rally points"}
+
+
 class TransferState(enum.Enum):
     """What the protocol is doing (MissionProtocol.state)."""
 
@@ -180,6 +202,7 @@ class _Upload:
     retries_left: int = 0
     int_mode: bool = True
     mode_toggled: bool = False
+    mission_type: int = MISSION
 
     @property
     def expected(self) -> int:
@@ -191,6 +214,7 @@ class _Download:
     partner: _Partner
     mission: Mission  # what MISSION_COUNT announced: later uploads do not change an ongoing download
     deadline: float
+    mission_type: int = MISSION
 
 
 @dataclass(frozen=True)
@@ -201,15 +225,42 @@ class _CompletedUpload:
     last_seq: int
     ack: MissionAckMessage
     until: float
+    mission_type: int = MISSION
+
+
+def check_list_item(item: MissionItem, mission_type: int) -> tuple[int, str]:
+    """(MAV_MISSION_RESULT, reason) of one item of a list of ``mission_type``, checked on receipt."""
+    if mission_type == FENCE:
+        return check_fence_item(item)
+    if mission_type == RALLY:
+        return check_rally_item(item)
+    return check_item(item)
+
+
+def check_list(items: tuple[MissionItem, ...], mission_type: int) -> tuple[int, int, str, Any]:
+    """(MAV_MISSION_RESULT, first bad seq or -1, reason, parsed) of a whole list of ``mission_type``.
+
+    ``parsed`` is the Fence / tuple of RallyPoint / Mission of an accepted list (None if refused).
+    """
+    if mission_type == MISSION:
+        code, bad, reason = check_mission(items)
+        return code, bad, reason, Mission(items) if code == mavlink.MAV_MISSION_ACCEPTED else None
+    try:
+        parsed = Fence.from_items(items) if mission_type == FENCE else rally_from_items(items)
+    except ItemListError as exc:
+        reason = str(exc)
+        prefix = f"{'fence' if mission_type == FENCE else 'rally'} item {exc.seq}: "
+        return exc.result, exc.seq, reason[len(prefix):] if reason.startswith(prefix) else reason, None
+    return mavlink.MAV_MISSION_ACCEPTED, -1, "", parsed
 
 
 class MissionProtocol:
-    """The vehicle side of the mission protocol (mission_type MISSION; empty FENCE and RALLY).
+    """The vehicle side of the mission protocol for the MISSION, FENCE and RALLY lists.
 
-    One upload at a time; a second uploader (or a clear from another partner during an upload)
-    gets MAV_MISSION_DENIED. Downloads are read-only and served to any number of partners at once,
-    each from the mission its MISSION_COUNT announced, so QGC's download on connect never fails
-    because MAVProxy or a script is downloading too.
+    One upload at a time, of any type; a second uploader (or a clear from another partner during
+    an upload) gets MAV_MISSION_DENIED. Downloads are read-only and served to any number of
+    partners at once, each from the list its MISSION_COUNT announced, so QGC's download on connect
+    never fails because MAVProxy or a script is downloading too.
     """
 
     def __init__(
@@ -228,14 +279,18 @@ class MissionProtocol:
         item_timeout: float = 0.25,
         retries: int = 5,
         current_seq: Callable[[], int] | None = None,
+        on_fence_changed: Callable[[Fence], None] = lambda fence: None,
+        on_rally_changed: Callable[[tuple[RallyPoint, ...]], None] = lambda points: None,
     ) -> None:
         """storage: a StateDir (load_json / save_json); send(msg, link) replies on the link a request
         came from; broadcast(msg) goes to every link. on_mission_changed(mission) is called after an
-        accepted upload or clear; on_set_current(seq) answers MISSION_SET_CURRENT (truthy, or an
-        object whose .result is 0, means success). clock: wall-clock seconds. timeout: a download
-        partner's idle time-out, s; item_timeout: wait for a requested item before re-requesting
-        it, s; retries: re-requests before an upload is cancelled. current_seq() (optional) gives
-        the executor's current item, flagged `current` in downloads."""
+        accepted upload or clear of the mission, on_fence_changed(fence) and on_rally_changed(points)
+        after one of the fence or the rally points; on_set_current(seq) answers MISSION_SET_CURRENT
+        (truthy, or an object whose .result is 0, means success). capacity: most items of each list.
+        clock: wall-clock seconds. timeout: a download partner's idle time-out, s; item_timeout: wait
+        for a requested item before re-requesting it, s; retries: re-requests before an upload is
+        cancelled. current_seq() (optional) gives the executor's current item, flagged `current` in
+        mission downloads."""
         if not 0 <= capacity <= 0xFFFF:
             raise ValueError(f"capacity must be in [0, 65535], got {capacity}")
         self._storage = storage
@@ -244,6 +299,8 @@ class MissionProtocol:
         self.sysid = sysid
         self.compid = compid
         self._on_mission_changed = on_mission_changed
+        self._on_fence_changed = on_fence_changed
+        self._on_rally_changed = on_rally_changed
         self._on_set_current = on_set_current
         self.capacity = capacity
         self._clock = clock
@@ -255,8 +312,17 @@ class MissionProtocol:
         """Dropped and unusual traffic by reason (not_for_us, ignored, out_of_sequence, retries,
         timeouts, denied, rejected), for logs and tests."""
         self.load_error = ""
-        """Why the stored mission could not be used at start ("" if it could)."""
-        self._mission = self._load()
+        """Why a stored list could not be used at start ("" if all could)."""
+        self._lists: dict[int, Mission] = {}
+        self._fence = Fence()
+        self._rally: tuple[RallyPoint, ...] = ()
+        errors = []
+        for mt in LIST_TYPES:
+            items, parsed, error = self._load(mt)
+            self._set(mt, items, parsed)
+            if error:
+                errors.append(error)
+        self.load_error = "; ".join(errors)
         self._upload: _Upload | None = None
         self._downloads: list[_Download] = []
         self._completed: _CompletedUpload | None = None
@@ -279,7 +345,25 @@ class MissionProtocol:
     @property
     def mission(self) -> Mission:
         """The stored (accepted) mission."""
-        return self._mission
+        return self._lists[MISSION]
+
+    @property
+    def fence(self) -> Fence:
+        """The stored (accepted) geofence; Fence() when there is none."""
+        return self._fence
+
+    @property
+    def rally(self) -> tuple[RallyPoint, ...]:
+        """The stored (accepted) rally points."""
+        return self._rally
+
+    def items(self, mission_type: int) -> Mission:
+        """The stored list of ``mission_type`` (MISSION, FENCE or RALLY) as sent on download."""
+        return self._lists[mission_type]
+
+    def list_id(self, mission_type: int) -> int:
+        """opaque_id of the stored list (MISSION_CURRENT's mission_id, fence_id, rally_points_id)."""
+        return self._lists[mission_type].opaque_id
 
     @property
     def state(self) -> TransferState:
@@ -314,10 +398,10 @@ class MissionProtocol:
                 self._request(up)
             else:
                 self.counters["timeouts"] += 1
-                log.warning("mission upload from %d/%d: no item %d after %d requests; cancelled",
+                log.warning("%s upload from %d/%d: no item %d after %d requests; cancelled", _NAMES[up.mission_type],
                             up.partner.sysid, up.partner.compid, up.expected, self._retries + 1)
                 self._upload = None
-                self._ack(up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, MISSION)
+                self._ack(up.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
 
     def set_mission(self, mission: Mission) -> int:
         """Replace the stored mission locally (e.g. from a file); returns a MAV_MISSION_RESULT.
@@ -332,36 +416,51 @@ class MissionProtocol:
         code, _, _ = check_mission(mission.items)
         if code != mavlink.MAV_MISSION_ACCEPTED:
             return code
-        self._store(mission)
-        self._announce(mission)
+        self._store(MISSION, mission, mission)
+        self._announce(MISSION)
         return mavlink.MAV_MISSION_ACCEPTED
 
     # ------------------------------------------------------------ storage
 
-    def _load(self) -> Mission:
-        obj = self._storage.load_json(MISSION_FILE, None)
+    def _load(self, mt: int) -> tuple[Mission, Any, str]:
+        """(items, parsed, error) of the stored list of type mt; an unusable one loads as empty."""
+        empty = Mission()
+        obj = self._storage.load_json(_FILES[mt], None)
         if obj is None:
-            return Mission()
+            return empty, check_list((), mt)[3], ""
         try:
-            mission = mission_from_json(obj)
+            items = mission_from_json(obj)
         except ValueError as exc:
-            self.load_error = f"stored mission unreadable: {exc}"
+            error = f"stored {_NAMES[mt]} unreadable: {exc}"
         else:
-            code, bad, reason = check_mission(mission.items)
+            code, bad, reason, parsed = check_list(items.items, mt)
             if code == mavlink.MAV_MISSION_ACCEPTED:
-                return mission
-            self.load_error = f"stored mission item {bad} invalid: {result_name(code)}: {reason}"
-        log.warning("%s; starting with no mission", self.load_error)
-        return Mission()
+                return items, parsed, ""
+            error = f"stored {_NAMES[mt]} item {bad} invalid: {result_name(code)}: {reason}"
+        log.warning("%s; starting with none", error)
+        return empty, check_list((), mt)[3], error
 
-    def _store(self, mission: Mission, partner: _Partner | None = None) -> None:
-        self._mission = mission
-        if not self._storage.save_json(MISSION_FILE, mission_to_json(mission)):
-            self._statustext("Mission not saved to disk (kept in memory)", mavlink.MAV_SEVERITY_WARNING, partner)
+    def _set(self, mt: int, items: Mission, parsed: Any) -> None:
+        self._lists[mt] = items
+        if mt == FENCE:
+            self._fence = parsed
+        elif mt == RALLY:
+            self._rally = parsed
 
-    def _announce(self, mission: Mission) -> None:
-        if self._on_mission_changed is not None:
-            self._on_mission_changed(mission)
+    def _store(self, mt: int, items: Mission, parsed: Any, partner: _Partner | None = None) -> None:
+        self._set(mt, items, parsed)
+        if not self._storage.save_json(_FILES[mt], mission_to_json(items)):
+            what = {MISSION: "Mission", FENCE: "Geofence", RALLY: "Rally points"}[mt]
+            self._statustext(f"{what} not saved to disk (kept in memory)", mavlink.MAV_SEVERITY_WARNING, partner)
+
+    def _announce(self, mt: int) -> None:
+        if mt == MISSION:
+            if self._on_mission_changed is not None:
+                self._on_mission_changed(self.mission)
+        elif mt == FENCE:
+            self._on_fence_changed(self._fence)
+        else:
+            self._on_rally_changed(self._rally)
 
     # ------------------------------------------------------------ sending
 
@@ -380,7 +479,7 @@ class MissionProtocol:
     def _request(self, up: _Upload) -> None:
         p = up.partner
         cls = mavlink.MAVLink_mission_request_int_message if up.int_mode else mavlink.MAVLink_mission_request_message
-        self._send(cls(p.sysid, p.compid, up.expected, MISSION), p.link)
+        self._send(cls(p.sysid, p.compid, up.expected, up.mission_type), p.link)
         up.last_request = self._clock()
         up.deadline = up.last_request + self._item_timeout
 
@@ -390,7 +489,7 @@ class MissionProtocol:
         return self._upload is not None and self._upload.partner.same(who)
 
     def _refuse_intruder(self, msg: Any, who: _Partner) -> bool:
-        """MISSION_ACK(DENIED) to a partner that would change the mission during another's upload."""
+        """MISSION_ACK(DENIED) to a partner that would change a list during another's upload (of any type)."""
         if self._upload is None or self._upload.partner.same(who):
             return False
         self.counters["denied"] += 1
@@ -418,34 +517,31 @@ class MissionProtocol:
         self._end_transfers_of(who)
         self._completed = None
         mt, count = msg.mission_type, msg.count
-        if mt in (FENCE, RALLY):
-            self._ack(who, mavlink.MAV_MISSION_ACCEPTED if count == 0 else mavlink.MAV_MISSION_UNSUPPORTED, mt)
-            if count:
-                self._statustext("Geofence and rally points not supported", mavlink.MAV_SEVERITY_WARNING, who)
-            return
-        if mt != MISSION:
+        if mt not in LIST_TYPES:
             self._ack(who, mavlink.MAV_MISSION_UNSUPPORTED, mt)
             return
         if count > self.capacity:
             self._ack(who, mavlink.MAV_MISSION_NO_SPACE, mt)
-            self._statustext(f"Mission of {count} items, room for {self.capacity}", mavlink.MAV_SEVERITY_WARNING, who)
+            self._statustext(f"{_NAMES[mt].capitalize()} of {count} items, room for {self.capacity}",
+                             mavlink.MAV_SEVERITY_WARNING, who)
             return
         if count == 0:
-            self._accept(Mission(), who)
+            self._accept(mt, Mission(), check_list((), mt)[3], who)
             return
-        self._upload = _Upload(who, count, [], retries_left=self._retries)
+        self._upload = _Upload(who, count, [], retries_left=self._retries, mission_type=mt)
         self._request(self._upload)
 
     def _on_item(self, msg: Any, who: _Partner) -> None:
         up = self._upload
         if up is None or not up.partner.same(who):
             done = self._completed
-            if up is None and done is not None and done.partner.same(who) and msg.seq == done.last_seq:
+            if (up is None and done is not None and done.partner.same(who) and msg.seq == done.last_seq
+                    and getattr(msg, "mission_type", MISSION) == done.mission_type):
                 self._send(done.ack, who.link)  # our final ACK was lost and the uploader re-sent its last item
             else:
                 self.counters["ignored"] += 1
             return
-        if msg.seq != up.expected or getattr(msg, "mission_type", MISSION) != MISSION:
+        if msg.seq != up.expected or getattr(msg, "mission_type", MISSION) != up.mission_type:
             self.counters["out_of_sequence"] += 1
             # A duplicate just after our request for the next item answers a retried request; that
             # request is still in flight, and asking again at once would double all further traffic.
@@ -457,7 +553,7 @@ class MissionProtocol:
         except ValueError as exc:
             self._reject(up, mavlink.MAV_MISSION_ERROR, msg.seq, str(exc))
             return
-        code, reason = check_item(item)
+        code, reason = check_list_item(item, up.mission_type)
         if code != mavlink.MAV_MISSION_ACCEPTED:
             self._reject(up, code, item.seq, reason)
             return
@@ -467,59 +563,65 @@ class MissionProtocol:
         if up.expected < up.count:
             self._request(up)
             return
-        code, bad, reason = check_mission(up.items)
+        items = tuple(up.items)
+        code, bad, reason, parsed = check_list(items, up.mission_type)
         if code != mavlink.MAV_MISSION_ACCEPTED:
             self._reject(up, code, bad, reason)
             return
         self._upload = None
-        self._accept(Mission(tuple(up.items)), who)
+        self._accept(up.mission_type, Mission(items), parsed, who)
 
     def _reject(self, up: _Upload, code: int, seq: int, reason: str) -> None:
-        """End the upload with an error; the stored mission stays as it was."""
+        """End the upload with an error; the stored list stays as it was."""
         self._upload = None
         self.counters["rejected"] += 1
-        self._ack(up.partner, code, MISSION)
-        self._statustext(f"Item {seq}: {reason}", mavlink.MAV_SEVERITY_WARNING, up.partner)
+        self._ack(up.partner, code, up.mission_type)
+        # A STATUSTEXT holds 50 characters: the reasons put their key word first.
+        kind = {MISSION: "Item", FENCE: "Fence item", RALLY: "Rally item"}[up.mission_type]
+        text = f"{kind} {seq}: {reason}" if seq >= 0 else f"{_NAMES[up.mission_type].capitalize()}: {reason}"
+        log.warning("%s upload from %d/%d refused (%s): %s", _NAMES[up.mission_type], up.partner.sysid,
+                    up.partner.compid, result_name(code), reason)
+        self._statustext(text, mavlink.MAV_SEVERITY_WARNING, up.partner)
 
-    def _accept(self, mission: Mission, who: _Partner) -> None:
-        self._store(mission, who)
-        ack = self._ack(who, mavlink.MAV_MISSION_ACCEPTED, MISSION, mission.opaque_id)
-        if len(mission):
-            self._completed = _CompletedUpload(who, len(mission) - 1, ack, self._clock() + self._timeout)
-        self._announce(mission)
+    def _accept(self, mt: int, items: Mission, parsed: Any, who: _Partner) -> None:
+        self._store(mt, items, parsed, who)
+        ack = self._ack(who, mavlink.MAV_MISSION_ACCEPTED, mt, items.opaque_id)
+        if len(items):
+            self._completed = _CompletedUpload(who, len(items) - 1, ack, self._clock() + self._timeout, mt)
+        self._announce(mt)
 
     def _on_request_list(self, msg: Any, who: _Partner) -> None:
         self._end_transfers_of(who)
         mt = msg.mission_type
-        if mt in (FENCE, RALLY):
-            self._send(MissionCountMessage(who.sysid, who.compid, 0, mt, 0), who.link)
-            return
-        if mt != MISSION:
+        if mt not in LIST_TYPES:
             self._ack(who, mavlink.MAV_MISSION_UNSUPPORTED, mt)
             return
-        mission = self._mission
-        self._send(MissionCountMessage(who.sysid, who.compid, len(mission), MISSION, mission.opaque_id), who.link)
-        if len(mission):
-            self._downloads.append(_Download(who, mission, self._clock() + self._timeout))
+        stored = self._lists[mt]
+        self._send(MissionCountMessage(who.sysid, who.compid, len(stored), mt, stored.opaque_id), who.link)
+        if len(stored):
+            self._downloads.append(_Download(who, stored, self._clock() + self._timeout, mt))
 
     def _on_request(self, msg: Any, who: _Partner) -> None:
         if self._uploader(who):
             self._upload = None  # the uploader now asks for items: it gave up its upload
         session = self._end_download(who)
-        # A request outside a session is served too: MAVProxy re-requests after 2 s, we idle after 1.5 s.
-        mission = session.mission if session is not None else self._mission
         mt = msg.mission_type
-        if mt != MISSION or msg.seq >= len(mission):
-            n = len(mission) if mt == MISSION else 0
+        # A request outside a session is served too: MAVProxy re-requests after 2 s, we idle after 1.5 s.
+        if session is not None and session.mission_type == mt:
+            stored = session.mission
+        else:
+            stored = self._lists.get(mt, Mission())
+        if mt not in LIST_TYPES or msg.seq >= len(stored):
             self._ack(who, mavlink.MAV_MISSION_ERROR, mt)
-            self._statustext(f"Requested item {msg.seq}, mission has {n}", mavlink.MAV_SEVERITY_WARNING, who)
+            self._statustext(f"Requested item {msg.seq}, {_NAMES.get(mt, 'list')} has {len(stored)}",
+                             mavlink.MAV_SEVERITY_WARNING, who)
             return
-        item = mission.items[msg.seq]
-        if self._current_seq is not None:
+        item = stored.items[msg.seq]
+        if mt == MISSION and self._current_seq is not None:
             item = item.replace(current=int(msg.seq == self._current_seq()))
         convert = to_int_message if msg.get_type() == "MISSION_REQUEST_INT" else to_float_message
         self._send(convert(item, who.sysid, who.compid), who.link)
-        self._downloads.append(_Download(who, mission, self._clock() + self._timeout))
+        self._downloads.append(_Download(who, stored, self._clock() + self._timeout, mt))
 
     def _on_ack(self, msg: Any, who: _Partner) -> None:
         if self._end_download(who) is not None:
@@ -542,17 +644,18 @@ class MissionProtocol:
         self._end_transfers_of(who)
         self._completed = None
         mt = msg.mission_type
-        if mt in (MISSION, ALL):
-            self._store(Mission(), who)
-            self._ack(who, mavlink.MAV_MISSION_ACCEPTED, mt, self._mission.opaque_id)
-            self._announce(self._mission)
-        elif mt in (FENCE, RALLY):
-            self._ack(who, mavlink.MAV_MISSION_ACCEPTED, mt)
-        else:
+        if mt not in (*LIST_TYPES, ALL):
             self._ack(who, mavlink.MAV_MISSION_UNSUPPORTED, mt)
+            return
+        cleared = LIST_TYPES if mt == ALL else (mt,)
+        for t in cleared:
+            self._store(t, Mission(), check_list((), t)[3], who)
+        self._ack(who, mavlink.MAV_MISSION_ACCEPTED, mt, self._lists[MISSION if mt == ALL else mt].opaque_id)
+        for t in cleared:
+            self._announce(t)
 
     def _on_set_current_msg(self, msg: Any, who: _Partner) -> None:
-        seq, n = msg.seq, len(self._mission)
+        seq, n = msg.seq, len(self.mission)
         if not 0 <= seq < n:
             self._statustext(f"Set current: item {seq} not in mission ({n} items)", mavlink.MAV_SEVERITY_WARNING)
             return

@@ -107,6 +107,7 @@ SENSORS_PRESENT = (
     | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
 )  # fmt: skip
 """SYS_STATUS present = enabled bits (304151599, docs/ground-stations.md §9.1)."""
+_GPS = M.MAV_SYS_STATUS_SENSOR_GPS
 _PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
 _AHRS = M.MAV_SYS_STATUS_AHRS
 _XY = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
@@ -466,9 +467,9 @@ class Telemetry:
             return health
         health |= _NEEDS_SIM
         nav = self.nav
-        if nav is None:  # no sensors to judge: healthy while states flow
-            health |= _SENSOR_BITS | _AHRS | _XY
-            return health | (_PREARM if self.flight.home is not None else 0)
+        if nav is None:  # no sensors to judge: healthy while states flow, GPS once home is known
+            health |= (_SENSOR_BITS & ~_GPS) | _AHRS | _XY
+            return health | (_GPS | _PREARM if self.flight.home is not None else 0)
         health |= nav.health.bits
         status = nav.status
         if nav.flies_on_truth or status.attitude_valid:

@@ -132,9 +132,12 @@ def _put_u64(b, at, v):
 
 
 @njit(cache=True, inline="always")
-def _put_f32(b, at, x, cell):
-    """x rounded to float32 (round to nearest, as struct's "f"; beyond its range: +-inf) at b[at:]."""
-    cell.view(np.float32)[0] = x
+def _put_f32(b, at, x, cell, cell_f):
+    """x rounded to float32 (round to nearest, as struct's "f"; beyond its range: +-inf) at b[at:].
+
+    cell_f is a float32 view of the uint32[1] cell: the bits go through it, then out byte by byte.
+    """
+    cell_f[0] = x
     _put_u32(b, at, np.int64(cell[0]))
 
 
@@ -161,10 +164,10 @@ def _get_i32(b, at):
 
 
 @njit(cache=True, inline="always")
-def _get_f32(b, at, cell):
-    """The float32 at b[at:], widened exactly to float64."""
+def _get_f32(b, at, cell, cell_f):
+    """The float32 at b[at:] (through cell and its float32 view cell_f), widened exactly to float64."""
     cell[0] = np.uint32(_get_u32(b, at))
-    return np.float64(cell.view(np.float32)[0])
+    return np.float64(cell_f[0])
 
 
 @njit(cache=True, inline="always")
@@ -254,15 +257,16 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
     and clamped to their field's range; ints of a NaN are 0 (eph/epv/vel/cog: UINT16_MAX, unknown).
     """
     ms = (time_usec // 1000) & 0xFFFFFFFF
+    cf = cell.view(np.float32)
     # HIL_SENSOR "<Q13fIB": time_usec, acc, gyro, mag, abs_pressure, diff_pressure, pressure_alt,
     # temperature, fields_updated, id.
     p[:] = 0
     _put_u64(p, 0, time_usec)
     for i in range(9):
-        _put_f32(p, 8 + 4 * i, sensors[L.SENSOR_ACC + i], cell)  # ACC, GYRO, MAG are consecutive
-    _put_f32(p, 44, sensors[L.SENSOR_PRESS], cell)
-    _put_f32(p, 52, sensors[L.SENSOR_PALT], cell)
-    _put_f32(p, 56, sensors[L.SENSOR_TEMP], cell)
+        _put_f32(p, 8 + 4 * i, sensors[L.SENSOR_ACC + i], cell, cf)  # ACC, GYRO, MAG are consecutive
+    _put_f32(p, 44, sensors[L.SENSOR_PRESS], cell, cf)
+    _put_f32(p, 52, sensors[L.SENSOR_PALT], cell, cf)
+    _put_f32(p, 56, sensors[L.SENSOR_TEMP], cell, cf)
     _put_u32(p, 60, _to_int(sensors[L.SENSOR_FIELDS], 0, 0xFFFFFFFF, 0))
     at = _put_frame(out, 0, p, _SENS_SIZE, seq, sysid, compid, _SENS_ID, _SENS_CRC)
     # HIL_STATE_QUATERNION "<Q4ffffiiihhhHHhhh": time_usec, q, rates, lat, lon, alt (mm), velocity
@@ -270,9 +274,9 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
     p[:] = 0
     _put_u64(p, 0, time_usec)
     for i in range(4):
-        _put_f32(p, 8 + 4 * i, truth[L.TRUTH_Q + i], cell)
+        _put_f32(p, 8 + 4 * i, truth[L.TRUTH_Q + i], cell, cf)
     for i in range(3):
-        _put_f32(p, 24 + 4 * i, truth[L.TRUTH_RATE + i], cell)
+        _put_f32(p, 24 + 4 * i, truth[L.TRUTH_RATE + i], cell, cf)
     lat, lon, alt = _geodetic(geo, truth[L.TRUTH_POS], truth[L.TRUTH_POS + 1], truth[L.TRUTH_POS + 2])
     _put_u32(p, 36, _to_int(lat * 1e7, -900000000, 900000000, 0))
     _put_u32(p, 40, _to_int(lon * 1e7, -1800000000, 1800000000, 0))
@@ -285,15 +289,15 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
     p[:] = 0
     _put_u32(p, 0, ms)
     for i in range(3):
-        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_EULER + i], cell)
-        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_RATE + i], cell)
+        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_EULER + i], cell, cf)
+        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_RATE + i], cell, cf)
     at = _put_frame(out, at, p, _ATT_SIZE, (seq + 2) & 0xFF, sysid, compid, _ATT_ID, _ATT_CRC)
     # LOCAL_POSITION_NED "<I6f": time_boot_ms, position, velocity.
     p[:] = 0
     _put_u32(p, 0, ms)
     for i in range(3):
-        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_POS + i], cell)
-        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_VEL + i], cell)
+        _put_f32(p, 4 + 4 * i, truth[L.TRUTH_POS + i], cell, cf)
+        _put_f32(p, 16 + 4 * i, truth[L.TRUTH_VEL + i], cell, cf)
     at = _put_frame(out, at, p, _LPOS_SIZE, (seq + 3) & 0xFF, sysid, compid, _LPOS_ID, _LPOS_CRC)
     if not has_gps:
         return at, 4
@@ -583,23 +587,24 @@ def _payload(buf, at, plen, size, p):
 def _decode_fields(ps, ph, pa, pl, pg, has_gps, g, sensors, truth, gps, cell):
     """The SENSOR, TRUTH (and GPS) vectors of the payloads of HIL_SENSOR, HIL_STATE_QUATERNION,
     ATTITUDE, LOCAL_POSITION_NED (and HIL_GPS); returns HIL_SENSOR.time_usec."""
+    cf = cell.view(np.float32)
     t_us = np.int64(0)
     for i in range(8):
         t_us |= np.int64(ps[i]) << (8 * i)  # a uint64 on the wire; the SITL's times stay below 2^63
     for i in range(9):
-        sensors[L.SENSOR_ACC + i] = _get_f32(ps, 8 + 4 * i, cell)
-    sensors[L.SENSOR_PRESS] = _get_f32(ps, 44, cell)
-    sensors[L.SENSOR_PALT] = _get_f32(ps, 52, cell)
-    sensors[L.SENSOR_TEMP] = _get_f32(ps, 56, cell)
+        sensors[L.SENSOR_ACC + i] = _get_f32(ps, 8 + 4 * i, cell, cf)
+    sensors[L.SENSOR_PRESS] = _get_f32(ps, 44, cell, cf)
+    sensors[L.SENSOR_PALT] = _get_f32(ps, 52, cell, cf)
+    sensors[L.SENSOR_TEMP] = _get_f32(ps, 56, cell, cf)
     sensors[L.SENSOR_FIELDS] = np.float64(_get_u32(ps, 60))
     for i in range(4):
-        truth[L.TRUTH_Q + i] = _get_f32(ph, 8 + 4 * i, cell)
+        truth[L.TRUTH_Q + i] = _get_f32(ph, 8 + 4 * i, cell, cf)
     for i in range(3):
         truth[L.TRUTH_SF + i] = np.float64(_get_i16(ph, 58 + 2 * i)) * MG
-        truth[L.TRUTH_EULER + i] = _get_f32(pa, 4 + 4 * i, cell)
-        truth[L.TRUTH_RATE + i] = _get_f32(pa, 16 + 4 * i, cell)
-        truth[L.TRUTH_POS + i] = _get_f32(pl, 4 + 4 * i, cell)
-        truth[L.TRUTH_VEL + i] = _get_f32(pl, 16 + 4 * i, cell)
+        truth[L.TRUTH_EULER + i] = _get_f32(pa, 4 + 4 * i, cell, cf)
+        truth[L.TRUTH_RATE + i] = _get_f32(pa, 16 + 4 * i, cell, cf)
+        truth[L.TRUTH_POS + i] = _get_f32(pl, 4 + 4 * i, cell, cf)
+        truth[L.TRUTH_VEL + i] = _get_f32(pl, 16 + 4 * i, cell, cf)
     # Kinematic acceleration NED = R f + g e_down, R from (roll, pitch, yaw) (ZYX, FRD -> NED).
     cr, sr = math.cos(truth[L.TRUTH_EULER]), math.sin(truth[L.TRUTH_EULER])
     cp, sp = math.cos(truth[L.TRUTH_EULER + 1]), math.sin(truth[L.TRUTH_EULER + 1])
@@ -625,16 +630,15 @@ def _decode_fields(ps, ph, pa, pl, pg, has_gps, g, sensors, truth, gps, cell):
 
 
 @njit(cache=True, error_model="numpy")
-def _decode_period(buf, g, sensors, truth, gps):
+def _decode_period(buf, g, sensors, truth, gps, p, cell):
     """(True, time_usec, has_gps) if buf is exactly this codec's per-period datagram, filling the vectors.
 
     That is HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and optionally HIL_GPS,
     in that order, each unsigned with a good CRC, and nothing else. Otherwise (False, 0, False)
     and the caller walks the datagram frame by frame (which counts what is malformed).
+    p (uint8[5, 72]) and cell (uint32[1]) are scratch space for the payloads.
     """
     n = buf.size
-    p = np.empty((5, 72), np.uint8)
-    cell = np.empty(1, np.uint32)
     ids = (_SENS_ID, _HSQ_ID, _ATT_ID, _LPOS_ID)
     sizes = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE)
     at = 0
@@ -681,13 +685,14 @@ class PeriodDecoder:
         self._cell = np.zeros(1, np.uint32)
         # Compile (or load from Numba's cache) now, not on the first state.
         _decode_period(np.frombuffer(b"", np.uint8), self.g, np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE),
-                       np.empty(L.GPS_SIZE))  # fmt: skip
+                       np.empty(L.GPS_SIZE), self._p, self._cell)  # fmt: skip
         self._check(np.zeros(1, np.uint8), 0)
 
     def decode(self, data: bytes) -> tuple[SimFrame | None, list]:
         """(the period's SimFrame or None, the other messages as pymavlink objects, in order)."""
         sensors, truth, gps = np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE), np.empty(L.GPS_SIZE)
-        ok, t_us, has_gps = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps)
+        ok, t_us, has_gps = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps, self._p,
+                                           self._cell)  # fmt: skip
         if ok:
             # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
             return _new_tuple(SimFrame, (int(t_us), sensors, gps if has_gps else None, truth)), []

@@ -123,6 +123,8 @@ SIM_PARAMS: tuple[SimParamDef, ...] = (
     _P("SIM_BATT_EFF", 0.75, 0.1, 1.0, "",
        "Motor and ESC efficiency: rotor shaft power b w^3 over electrical power (not in ArduPilot)"),
     _P("SIM_BATT_AVION_A", 0.5, 0.0, 20.0, "A", "Battery current of the avionics (not in ArduPilot)"),
+    _P("SIM_HOLD_T", 0.0, 0.0, 1.0e7, "s",
+       "Sim time at which the simulation holds still until this is set to 0 (0 = never): arm at a known instant"),
     _P("SIM_SPEEDUP", 1.0, 0.0, 1000.0, "", "Simulation speed-up over the wall clock (0 = as fast as possible)"),
 )
 """The simulator parameters, in the order PARAM_REQUEST_LIST reports them."""

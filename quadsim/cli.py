@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("mission", type=Path, help="QGC WPL 110 mission file")
     _add_vehicle_options(fly, 10.0, None)
     fly.add_argument("--out", type=Path, default=Path("out/fly"), help="output folder (default out/fly)")
+    fly.add_argument("--arm-at", type=float, default=15.0, metavar="SECONDS",
+                     help="arm at this simulated time: the simulator holds there until the vehicle is armed, so "
+                          "a seed gives the same flight in every run (0 = as soon as it is ready; default 15)")
     fly.add_argument("--timeout", type=float, default=600.0, help="give up after this many simulated seconds (default 600)")
     fly.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                      help="set a vehicle parameter before the flight (e.g. SIM_WIND_SPD=4); may repeat")

@@ -498,6 +498,11 @@ def _interp_position(track: np.ndarray, t: float) -> np.ndarray:
     return np.array([np.interp(t, track[:, 0], track[:, k]) for k in (1, 2, 3)])
 
 
+DEFAULT_ARM_AT_S = 15.0
+"""``quad-sim fly`` arms at this simulated second: the estimator has converged by then (about 11 s:
+0.5 s of alignment, then EKF2_REQ_GPS_H = 10 s of good GPS), and the flight starts at one instant."""
+
+
 def fly_mission(
     mission_path: str | Path,
     speedup: float = 10.0,
@@ -514,6 +519,7 @@ def fly_mission(
     log: Callable[[str], None] | None = print,
     plot: bool = True,
     autopilot: str = "px4",
+    arm_at: float = DEFAULT_ARM_AT_S,
 ) -> FlightSummary:
     """Fly the mission file (QGC WPL 110 or QGC .plan) on a new vehicle and return its FlightSummary.
 
@@ -524,7 +530,9 @@ def fly_mission(
     ``timeout``: simulated seconds from arming. ``params``: vehicle parameters to set before the
     upload (e.g. SIM_WIND_SPD). ``default_links``: keep the autopilot's links to 14550 / 14540+N
     (to watch the flight in QGroundControl); ``out``: more links. ``log``: where progress lines go
-    (None: silent). Raises FlyError (or ValueError for bad arguments) when the flight cannot be
+    (None: silent). ``arm_at``: the simulated second at which the vehicle arms: the simulator holds
+    there until the ground station has armed, so the same seed gives the same flight in every run
+    and at any speed-up (0: arm as soon as the pre-arm checks pass). Raises FlyError (or ValueError for bad arguments) when the flight cannot be
     set up; a flight that does not finish returns a summary with ``completed=False``.
     """
     say_lock = threading.Lock()  # the ground station's receiver thread reports STATUSTEXTs too
@@ -551,7 +559,7 @@ def fly_mission(
 
     procs = VehicleProcesses(instance, speedup, home=home, seed=seed, scenario=scenario, out=out,
                              default_links=default_links, log=out_dir / "logs", tlog=out_dir / "flight.tlog",
-                             on_statustext=on_text, autopilot=autopilot)
+                             on_statustext=on_text, autopilot=autopilot, hold_at=arm_at)
     applied: list[tuple[str, float]] = []
     completed, reason = False, ""
     try:
@@ -584,7 +592,12 @@ def fly_mission(
         plan = plan_mission(items, origin, start_ned, settings)
         targets = {p.seq: np.array(p.target) for p in plan}
         try:
+            if arm_at > 0.0:
+                gcs.wait_ready_to_arm(arm_at)
+                gcs.wait_held(arm_at)
             gcs.start_mission()
+            if arm_at > 0.0:
+                gcs.release_hold()
         except GcsError as exc:
             raise FlyError(f"cannot start the mission: {exc}") from exc
         start_s = next((t for t, kind, v in reversed(gcs.timeline) if kind == "armed" and v == 1), gcs.sim_time())
@@ -651,7 +664,7 @@ def main(args: Any) -> int:
         summary = fly_mission(args.mission, args.speedup, args.instance, args.out, args.scenario, args.seed,
                               args.timeout, params=dict(args.param), home=args.home,
                               default_links=args.default_links, out=args.link,
-                              autopilot=getattr(args, "autopilot", "px4"))
+                              autopilot=getattr(args, "autopilot", "px4"), arm_at=args.arm_at)
     except (ValueError, FlyError) as exc:
         print(f"quad-sim fly: error: {exc}", file=sys.stderr)
         return 2

@@ -300,6 +300,7 @@ class GroundStation:
         self._statustexts: list[tuple[float, int, str]] = []
         self._text_chunks: dict[int, TextChunks] = {}
         self._home: GeoOrigin | None = None
+        self._health = 0  # SYS_STATUS onboard_control_sensors_health
         self._origin: GeoOrigin | None = None
         self._capabilities: int | None = None
         self._param_types: dict[str, int] = {}
@@ -416,6 +417,8 @@ class GroundStation:
         elif mtype == "EXTENDED_SYS_STATE":
             self._landed_state = int(msg.landed_state)
             self._note("landed", int(msg.landed_state))
+        elif mtype == "SYS_STATUS":
+            self._health = int(msg.onboard_control_sensors_health)
         elif mtype == "HOME_POSITION":
             self._home = _origin_or_none(msg.latitude, msg.longitude, msg.altitude)
         elif mtype == "GPS_GLOBAL_ORIGIN":
@@ -697,8 +700,42 @@ class GroundStation:
                     raise VehicleTimeout(f"the vehicle's HEARTBEAT does not show {what} after {timeout_wall:g} s")
                 self._cond.wait(0.1)
 
-    def arm(self, force: bool = False, timeout_wall: float = 10.0) -> None:
-        """Arm (MAV_CMD_COMPONENT_ARM_DISARM); retries while the vehicle says TEMPORARILY_REJECTED."""
+    @property
+    def ready_to_arm(self) -> bool:
+        """The vehicle's pre-arm checks pass (SYS_STATUS health bit PREARM_CHECK): sensors healthy, the
+        estimator converged, home known."""
+        with self._cond:
+            return bool(self._health & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+
+    def wait_ready_to_arm(self, timeout_sim: float = 60.0) -> float:
+        """Wait until the pre-arm checks pass (the estimator needs some seconds of GPS); returns the sim time."""
+        return self.wait_until(lambda: self._health & mavlink.MAV_SYS_STATUS_PREARM_CHECK and self._sim_time,
+                               timeout_sim, "ready to arm (pre-arm checks)")  # fmt: skip
+
+    def wait_held(self, hold_s: float, timeout_sim: float | None = None) -> float:
+        """Wait until the simulation holds at SIM_HOLD_T = ``hold_s`` (its clock stops there); returns it.
+
+        While it holds, whatever this ground station does (arm, start a mission, set parameters)
+        happens at the same simulated instant in every run; ``release_hold`` lets time go on.
+        """
+        period = 0.05  # the slowest default stream with a time stamp (ATTITUDE) comes every 50 ms
+        self.wait_until(lambda: self._sim_time >= hold_s - period, (timeout_sim or hold_s) + 5.0, "the hold")
+        still_since, last = time.monotonic(), self.sim_time
+        while time.monotonic() - still_since < 0.3:  # wall clock by design: the sim clock has stopped
+            time.sleep(0.05)
+            if self.sim_time != last:
+                still_since, last = time.monotonic(), self.sim_time
+        return hold_s
+
+    def release_hold(self) -> None:
+        """Let simulated time go on after ``wait_held`` (SIM_HOLD_T = 0)."""
+        self.set_param("SIM_HOLD_T", 0.0)
+
+    def arm(self, force: bool = False, timeout_wall: float = 10.0, timeout_sim: float = 60.0) -> None:
+        """Arm (MAV_CMD_COMPONENT_ARM_DISARM) once the pre-arm checks pass (unless ``force``); retries while
+        the vehicle says TEMPORARILY_REJECTED."""
+        if not force:
+            self.wait_ready_to_arm(timeout_sim)
         end = time.monotonic() + timeout_wall
         while True:
             result = self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0, check=False)

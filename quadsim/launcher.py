@@ -241,6 +241,7 @@ class VehicleProcesses:
         pin_cpu: bool = True,
         wipe: bool = False,
         announce: Callable[[str], None] | None = _to_stderr,
+        hold_at: float = 0.0,
     ) -> None:
         if not speedup >= 0:
             raise ValueError(f"speedup must be >= 0, got {speedup!r}")
@@ -259,6 +260,8 @@ class VehicleProcesses:
         self.speedup = float(speedup)
         self._home_arg = home
         self.seed = seed
+        self.hold_at = float(hold_at)
+        """Simulated second at which the simulator holds until released (quad-sitl --hold-at; 0 = never)."""
         self.scenario = Path(scenario) if scenario is not None else None
         self._state_arg = Path(state_dir) if state_dir is not None else None
         self.out = list(out)
@@ -356,6 +359,8 @@ class VehicleProcesses:
             args += ["--scenario", str(self.scenario)]
         if self.sim_log is not None:
             args += ["--log", str(self.sim_log)]
+        if self.hold_at > 0.0:
+            args += ["--hold-at", f"{self.hold_at:g}"]
         return args
 
     def _autopilot_args(self, gcs_port: int) -> list[str]:

@@ -25,6 +25,11 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"LAT,LON,ALT[,HEADING]: origin (deg, deg, m AMSL) and initial heading (deg) "
         f"(default {DEFAULT_HOME.lat},{DEFAULT_HOME.lon},{DEFAULT_HOME.alt:g},0)",
     )
+    p.add_argument(
+        "--hold-at", type=float, default=0.0, metavar="SECONDS",
+        help="hold the simulation still at this simulated time until SIM_HOLD_T is set to 0 (0 = never): "
+        "a ground station arms there, so a flight starts at the same instant in every run (default 0)",
+    )
     p.add_argument("--rate", type=int, default=250, help="control / lockstep rate, Hz (default 250)")
     p.add_argument("--physics-rate", type=int, default=1000, help="RK4 rate, Hz; a multiple of --rate (default 1000)")
     p.add_argument(
@@ -81,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             port=args.port,
             scenario=scenario,
             log_path=args.log,
+            hold_at=args.hold_at,
         )
     except ValueError as exc:
         parser.error(str(exc))

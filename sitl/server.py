@@ -141,6 +141,57 @@ def _observe(x, xdot, form, g, truth, eta, R):
     eta[2] = psi
 
 
+@njit(cache=True, error_model="numpy")
+def _imu_over_period(prev, truth, period, g):
+    """What an ideal integrating IMU reports for the period that just ended: mean rate and mean specific force.
+
+    prev holds (q w, x, y, z, v n, e, d) at the start of the period and is updated to the end. The
+    gyro's rate is the rotation from the start attitude to the end one over the period (its delta
+    angle / T), the accelerometer's specific force the change of velocity over the period less
+    gravity, in the body axes of the mid-period attitude (delta velocity / T). So the samples
+    integrate to exactly the motion the model made, also across the ground's contact (which sets
+    the vehicle level and at rest in one physics step): an instantaneous value would miss that
+    impulse, and an estimator integrating it would be left with the tilt and velocity of before.
+    """
+    q0w, q0x, q0y, q0z = prev[0], prev[1], prev[2], prev[3]
+    q1w, q1x, q1y, q1z = truth[0], truth[1], truth[2], truth[3]
+    # delta = conj(q0) * q1: the rotation over the period in the start body axes (FRD).
+    dw = q0w * q1w + q0x * q1x + q0y * q1y + q0z * q1z
+    dx = q0w * q1x - q0x * q1w - q0y * q1z + q0z * q1y
+    dy = q0w * q1y + q0x * q1z - q0y * q1w - q0z * q1x
+    dz = q0w * q1z - q0x * q1y + q0y * q1x - q0z * q1w
+    if dw < 0.0:  # the short way round
+        dw, dx, dy, dz = -dw, -dx, -dy, -dz
+    sn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    angle = 2.0 * math.atan2(sn, dw)
+    if sn > 1e-15:
+        ux, uy, uz = dx / sn, dy / sn, dz / sn
+    else:
+        ux, uy, uz = 0.0, 0.0, 0.0
+    truth[L.TRUTH_RATE] = angle * ux / period
+    truth[L.TRUTH_RATE + 1] = angle * uy / period
+    truth[L.TRUTH_RATE + 2] = angle * uz / period
+    # Mid-period attitude: q0 turned half way.
+    hc, hs = math.cos(0.25 * angle), math.sin(0.25 * angle)
+    hw, hx, hy, hz = hc, hs * ux, hs * uy, hs * uz
+    mw = q0w * hw - q0x * hx - q0y * hy - q0z * hz
+    mx = q0w * hx + q0x * hw + q0y * hz - q0z * hy
+    my = q0w * hy - q0x * hz + q0y * hw + q0z * hx
+    mz = q0w * hz + q0x * hy - q0y * hx + q0z * hw
+    fn = (truth[L.TRUTH_VEL] - prev[4]) / period
+    fe = (truth[L.TRUTH_VEL + 1] - prev[5]) / period
+    fd = (truth[L.TRUTH_VEL + 2] - prev[6]) / period - g
+    # R(m)^T f: NED to body FRD.
+    truth[L.TRUTH_SF] = ((1.0 - 2.0 * (my * my + mz * mz)) * fn + 2.0 * (mx * my + mw * mz) * fe
+                         + 2.0 * (mx * mz - mw * my) * fd)  # fmt: skip
+    truth[L.TRUTH_SF + 1] = (2.0 * (mx * my - mw * mz) * fn + (1.0 - 2.0 * (mx * mx + mz * mz)) * fe
+                             + 2.0 * (my * mz + mw * mx) * fd)  # fmt: skip
+    truth[L.TRUTH_SF + 2] = (2.0 * (mx * mz + mw * my) * fn + 2.0 * (my * mz - mw * mx) * fe
+                             + (1.0 - 2.0 * (mx * mx + my * my)) * fd)  # fmt: skip
+    prev[0:4] = truth[0:4]
+    prev[4:7] = truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     """How one simulator process runs."""
@@ -169,6 +220,8 @@ class ServerConfig:
     """Timed events to apply, if any."""
     log_path: Path | None = None
     """Ground-truth log written on exit (.csv or .npz), if any."""
+    hold_at: float = 0.0
+    """Initial SIM_HOLD_T: simulated seconds at which the simulation holds still (0 = never)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.instance, int) and 0 <= self.instance <= 254):
@@ -183,6 +236,7 @@ class ServerConfig:
                 f"physics rate {self.physics_rate!r} Hz must be an integer multiple of the control rate {self.rate} Hz"
             )
         validate_sim_param("SIM_SPEEDUP", self.speedup)
+        validate_sim_param("SIM_HOLD_T", self.hold_at)
         if not math.isfinite(self.heading_deg):
             raise ValueError(f"heading must be finite, got {self.heading_deg!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
@@ -279,6 +333,9 @@ class SimServer:
         env_seq, sensor_seq = np.random.SeedSequence(config.seed).spawn(2)
         self.environment = Environment(base, np.random.Generator(np.random.PCG64(env_seq)), random_from_start=False)
         self.environment.set_param("SIM_SPEEDUP", config.speedup)
+        self.environment.set_param("SIM_HOLD_T", config.hold_at)
+        self._held: ActuatorControls | None = None
+        """The answer to the state the simulation holds at (SIM_HOLD_T), applied on release."""
         self._sensor_params = SensorParams.from_sim_params(self.environment.param_values())
         self._sensor_names = _sensor_param_names()
         self.sensors = SensorSuite(self._sensor_params, sensor_seq, config.home, config.period_us)
@@ -310,6 +367,8 @@ class SimServer:
         self._g = self.model.params.g
         self._w_cmd = np.zeros(4)
         self._truth = np.zeros(L.TRUTH_SIZE)  # filled in place every period (the sensors read it, the codec frames it)
+        self._imu_prev = np.zeros(7)  # attitude and velocity at the start of the period (_imu_over_period)
+        self._imu_prev_us = -1
         self._eta = np.zeros(3)
         self._busy_ns = 0
         self._R = np.eye(3)
@@ -450,6 +509,12 @@ class SimServer:
         if msg.time_usec != self._time_usec:
             self.counters.stale += 1  # a duplicate, or an answer to an older state
             return
+        if self._holding():
+            # SIM_HOLD_T reached: keep the answer and do not advance. The loop re-sends the state
+            # every RESEND_INTERVAL_S, so the autopilot's link stays up while a ground station arms,
+            # uploads or sets parameters; whatever it does then happens at this one instant.
+            self._held = msg
+            return
         c1, c2, c3, c4 = msg.controls
         if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
             self.counters.clipped += 1
@@ -543,6 +608,12 @@ class SimServer:
         model = self.model
         # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
         _observe(model.x, model.derivative(), self._form, self._g, self._truth, self._eta, self._R)
+        if self._imu_prev_us == self._time_usec - self._period_us:
+            _imu_over_period(self._imu_prev, self._truth, self._period_s, self._g)
+        else:  # the first period (or the same instant again): the instantaneous values
+            self._imu_prev[0:4] = self._truth[0:4]
+            self._imu_prev[4:7] = self._truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
+        self._imu_prev_us = self._time_usec
         sensors, gps = self.sensors.sample(self._time_usec, self._truth)
         self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps)
         if self._log is not None:
@@ -613,6 +684,16 @@ class SimServer:
         if msg.name in self._sensor_names:
             self._sync_sensor_params()
         self._send_param(msg.name, value)
+        held = self._held
+        if held is not None and not self._holding():  # released: the period held back runs now
+            self._held = None
+            self._say(f"t = {self._time_usec / 1e6:.3f} s: hold released")
+            self._restart_pacing()
+            self._on_controls(held)
+
+    def _holding(self) -> bool:
+        hold = self.environment.get_param("SIM_HOLD_T")
+        return hold > 0.0 and self._time_usec >= round(hold * 1e6)
 
     def _sync_sensor_params(self) -> None:
         """Hand the sensors their SIM_* parameters again if any of theirs changed."""

@@ -1,4 +1,9 @@
-"""Lockstep: the same mission flown twice, at different speed-ups, gives the same telemetry bit for bit."""
+"""Lockstep: the same mission flown twice, at different speed-ups, gives the same telemetry bit for bit.
+
+The vehicle flies on its estimator, fed with noisy sensors (the default noise): the sensors' random
+streams are seeded, and the simulator holds at ARM_AT (SIM_HOLD_T) while the ground station arms, so
+the estimator has seen the same samples when the flight starts, whatever the wall clock did.
+"""
 
 from __future__ import annotations
 
@@ -11,19 +16,24 @@ from quadsim.launcher import VehicleProcesses
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "missions" / "square.txt"
+ARM_AT = 15.0
 SCENARIO = ROOT / "scenarios" / "gusty_square.toml"
 pytestmark = pytest.mark.e2e
 
 
 def _fly(speedup: float, scenario=None, params=None) -> np.ndarray:
-    with VehicleProcesses(speedup=speedup, default_links=False, scenario=scenario, seed=5) as procs:
+    with VehicleProcesses(speedup=speedup, default_links=False, scenario=scenario, seed=5, hold_at=ARM_AT) as procs:
         gcs = procs.gcs
         gcs.wait_ready(60.0)
+        assert gcs.set_param("AHRS_EKF_TYPE", 3) == 3  # the EKF flies (the default)
+        gcs.wait_ready_to_arm(ARM_AT)
+        gcs.wait_held(ARM_AT)
         for name, value in (params or {}).items():
             gcs.set_param(name, value)
         assert gcs.set_message_interval(32, 250.0)  # LOCAL_POSITION_NED at every control step
         gcs.upload_mission(MISSION)
         gcs.start_mission()
+        gcs.release_hold()
         gcs.wait_mission_complete(timeout_sim=120.0)
         gcs.wait_landed(timeout_sim=30.0)
         return gcs.track_with_velocity()
@@ -38,12 +48,12 @@ def test_the_same_flight_at_speedup_0_and_25_is_bit_identical(scenario, params):
     # With disturbances: the same seed and scenario give the same flight (the environment's clock
     # and random stream start when the vehicle arms, not when the simulator process started).
     fast, paced = _fly(0.0, scenario, params), _fly(25.0, scenario, params)
-    # The ground station arms on whichever step its command lands: align the runs on lift-off.
+    # Both armed while the simulator held at ARM_AT: the same step. Compare every step from there on.
     runs = []
     for track in (fast, paced):
-        lift = int(np.argmax(track[:, 3] < -0.001))
-        assert lift > 0, "never lifted off"
-        runs.append(track[lift:])
+        start = int(np.argmax(track[:, 0] > ARM_AT))
+        assert start > 0 and track[start, 0] - ARM_AT < 0.005, "no sample at every step after arming"
+        runs.append(track[start:])
     n = min(len(r) for r in runs)
     assert n > 40 * 250  # the whole ~48 s flight, every 4 ms
     a, b = runs[0][:n], runs[1][:n]

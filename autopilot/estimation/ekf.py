@@ -87,6 +87,7 @@ from autopilot.estimation.status import (
     EstimatorStatus,
 )
 from quadcore.frames import GeoOrigin
+from quadcore.geomag import declination_deg
 from quadcore.wire.sim_layout import (
     FIELD_ACC,
     FIELD_GYRO,
@@ -760,16 +761,15 @@ _EVENT_TEXT = (
     (EV_GPS_REGAINED, MAV_SEVERITY_NOTICE, "EKF: GPS regained"),
     (EV_POS_INVALID, MAV_SEVERITY_CRITICAL, "EKF: no aiding for EKF2_NOAID_TOUT, position invalid"),
     (EV_CONVERGED, MAV_SEVERITY_INFO, "EKF: converged"),
-    (EV_CONVERGENCE_LOST, MAV_SEVERITY_NOTICE, "EKF: estimate no longer converged"),
 )
+"""What is announced. Convergence is a pre-arm quality, not a failure: losing it for a moment (the
+jolt of a touchdown) is not news, so EV_CONVERGENCE_LOST has no text and "converged" is told once;
+a vehicle that is not converged says so when it refuses to arm."""
+_ONCE = EV_CONVERGED
 
 
-def _declination_deg(home: GeoOrigin) -> float | None:
-    """Declination at home from quadcore.geomag, or None if that module is not available."""
-    try:
-        from quadcore.geomag import declination_deg
-    except ImportError:
-        return None
+def _declination_deg(home: GeoOrigin) -> float:
+    """Declination at home from the World Magnetic Model (quadcore.geomag), deg."""
     return float(declination_deg(home.lat, home.lon, home.alt))
 
 
@@ -790,6 +790,7 @@ class Ekf:
         st[S_G] = vehicle_g
         self._nogps = np.zeros(12)
         self._events: deque[tuple[int, str]] = deque(maxlen=64)
+        self._told = 0  # event bits of _ONCE already announced
         self._home: GeoOrigin | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
         self.set_params(params)
@@ -823,9 +824,7 @@ class Ekf:
     def _update_declination(self) -> None:
         decl = self._params.mag_decl_deg
         if self._params.decl_type & 1 and self._home is not None:
-            model = _declination_deg(self._home)
-            if model is not None:
-                decl = model
+            decl = _declination_deg(self._home)
         self._st[S_DECL] = math.radians(decl)
 
     @property
@@ -851,7 +850,8 @@ class Ekf:
         self._q = out[15:19]
         if ev:
             for bit, severity, text in _EVENT_TEXT:
-                if ev & bit:
+                if ev & bit and not bit & self._told:
+                    self._told |= bit & _ONCE
                     if bit == EV_POS_RESET:
                         text = f"{text[:-1]}, {int(self._st[S_RESETS])} so far)"
                     self._events.append((severity, text))

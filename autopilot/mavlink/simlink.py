@@ -58,7 +58,7 @@ FAILURE_RETRY_S = 0.5
 """A relayed INJECT_FAILURE not answered by COMMAND_ACK within this time is sent again."""
 FAILURE_MAX_TRIES = 5
 """Sends of one INJECT_FAILURE before giving up (reported as MAV_RESULT_FAILED)."""
-ADOPTED_FROM_SITL = frozenset({"SIM_SPEEDUP"})
+ADOPTED_FROM_SITL = frozenset({"SIM_SPEEDUP", "SIM_HOLD_T"})
 """SIM_* parameters the SITL's command line decides for the run: on (re)connection they are read
 from the SITL (PARAM_REQUEST_READ) instead of pushed to it, so ``quad-sitl --speedup 0`` is not
 undone by the autopilot's stored value. A PARAM_SET from a ground station is still relayed."""

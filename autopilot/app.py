@@ -36,7 +36,7 @@ from typing import Any, TextIO
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.flight import FlightController
+from autopilot.flight import FlightController, FlightMode
 from autopilot.mavlink.commands import CommandProtocol
 from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, open_links
 from autopilot.mavlink.mission_protocol import MissionProtocol
@@ -47,6 +47,8 @@ from autopilot.estimation.source import EstimateSource
 from autopilot.mavlink.simlink import SimLink, truth_estimate
 from autopilot.mavlink.telemetry import Telemetry
 from autopilot.parameters import ParamError, ParamStore, f32
+from autopilot.safety.battery_failsafe import BatteryAction, BatteryFailsafeParams
+from autopilot.safety.battery_monitor import BATTERY_PARAM_NAMES, BatteryMonitor
 from autopilot.storage import StateDir
 from quadcore.wire.ports import AUTOPILOT_COMPONENT_ID as COMPONENT_ID
 from quadcore.wire.ports import SITL_BASE_PORT
@@ -186,7 +188,8 @@ class AutopilotApp:
         self.selector.register(self._wake_r, selectors.EVENT_READ, "wake")
         vehicle = self.flight.settings.vehicle
         self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate)
-        self.flight.prearm_check = self.nav.prearm_failure
+        self.battery = BatteryMonitor(self._battery_params())
+        self.flight.prearm_check = self._prearm_failure  # the estimator's checks, then the battery's
         self._position_valid = False
         self.sim = SimLink(
             self.sysid, config.sitl_port, host=config.sim_host, w_max=vehicle.w_max, g=vehicle.g,
@@ -207,6 +210,7 @@ class AutopilotApp:
         self.telemetry = Telemetry(
             self.flight, self.links.broadcast, self.send, self.sysid, COMPONENT_ID, self.profile,
             sim_healthy=lambda: self.sim.healthy, mission=lambda: self.missions.mission, nav=self.nav,
+            battery=self.battery,
         )  # fmt: skip
         self.params = ParamProtocol(self.store, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
                                     self.profile, on_change=self._param_changed)  # fmt: skip
@@ -246,6 +250,45 @@ class AutopilotApp:
         self.flight.set_home(origin)
         self.nav.set_home(origin)
 
+    def _battery_params(self) -> BatteryFailsafeParams:
+        return BatteryFailsafeParams.from_store({name: self.store.get(name) for name in BATTERY_PARAM_NAMES})
+
+    def _prearm_failure(self) -> str:
+        """The flight controller's pre-arm hook: '' or why arming is refused (estimator first, then battery)."""
+        return self.nav.prearm_failure() or self.battery.arming_refusal()
+
+    def _battery_report(self, battery: np.ndarray, t_usec: int) -> None:
+        """A power-module report from the simulator: the failsafe's announcement and action, at once."""
+        try:
+            decision = self.battery.update(battery, self.flight.armed, t_usec * 1e-6)
+            if decision.announce:
+                self.telemetry.statustext(decision.announce, decision.severity)
+            self._battery_failsafe(decision.action)
+        except Exception:  # noqa: BLE001 - a failsafe bug must not stop the control loop
+            self._duty_failed("battery failsafe")
+
+    def _battery_failsafe(self, action: BatteryAction) -> None:
+        """Carry out a battery action through the flight controller's commands (PX4: Return, Land).
+
+        Return is not entered from Land (already the safer state) nor again in Return, whose
+        landing phase it would restart; if Return is refused (armed but not flying a task) it lands.
+        """
+        flight = self.flight
+        if action is BatteryAction.RETURN:
+            if flight.mode in (FlightMode.RETURN, FlightMode.LAND):
+                return
+            result = flight.return_to_launch()
+            if result.result != mavlink.MAV_RESULT_ACCEPTED:
+                result = flight.land()
+        elif action in (BatteryAction.LAND, BatteryAction.LAND_NOW):
+            if flight.mode is FlightMode.LAND:
+                return
+            result = flight.land()
+        else:
+            return
+        if result.text:
+            self.telemetry.statustext(result.text, mavlink.MAV_SEVERITY_WARNING)
+
     def _failure_ack(self, ack: Any) -> None:
         if ack.result != mavlink.MAV_RESULT_ACCEPTED:
             self.telemetry.statustext(f"Simulator refused failure {ack.unit}/{ack.kind}: result {ack.result}",
@@ -257,6 +300,9 @@ class AutopilotApp:
             return
         if name.startswith("EKF2_") or name == "AHRS_EKF_TYPE":
             self.nav.set_params(self._ekf_params(), self._source())
+            return
+        if name in BATTERY_PARAM_NAMES:
+            self.battery.set_params(self._battery_params())
             return
         self.flight.update_settings(self.store.flight_settings())
         vehicle = self.flight.settings.vehicle
@@ -361,6 +407,8 @@ class AutopilotApp:
         if t_usec < self._last_t_usec:
             self._sim_restarted()
         self._last_t_usec = t_usec
+        if frame.battery is not None:  # 10 Hz; before the step, so that a failsafe's mode flies this step
+            self._battery_report(frame.battery, t_usec)
         t_est = t1
         try:
             est = self.nav.update(frame)

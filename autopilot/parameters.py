@@ -50,6 +50,7 @@ from autopilot.control.pd import StabilizationGains
 from autopilot.estimation.params import EKF2_PARAMS
 from autopilot.estimation.source import SOURCE_PARAMS
 from autopilot.mavlink.failure_injection import FAILURE_PARAMS
+from autopilot.safety.battery_failsafe import BATTERY_PARAMS
 from autopilot.param_def import INT32, REAL32, ParamDef, ParamError, format_value, f32  # noqa: F401 - re-exported
 from autopilot.storage import StateDir
 from quadcore.model.params import VehicleParams
@@ -197,7 +198,7 @@ def _sim_params() -> tuple[ParamDef, ...]:
 
 
 PARAMS: tuple[ParamDef, ...] = (
-    _STB + _TRK + _MC + _VEH + _NAV + _PX4 + EKF2_PARAMS + SOURCE_PARAMS + FAILURE_PARAMS + _sim_params()
+    _STB + _TRK + _MC + _VEH + _NAV + _PX4 + EKF2_PARAMS + SOURCE_PARAMS + FAILURE_PARAMS + BATTERY_PARAMS + _sim_params()
 )
 """Every parameter, in index order (PARAM_VALUE.param_index)."""
 

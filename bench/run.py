@@ -74,7 +74,7 @@ def bench_floor() -> None:
         _floor_run(f"both processes pinned to core {cores[0]} (as quad-sim runs a vehicle)", cores[0])
 
 
-def _floor_run(label: str, core: int | None) -> None:
+def _floor_run(label: str, core: int | None) -> float:
     from pymavlink.dialects.v20 import common as mavlink
 
     before = os.sched_getaffinity(0) if core is not None else None
@@ -100,6 +100,7 @@ def _floor_run(label: str, core: int | None) -> None:
         run(200)
         med, runs = _median_runs(run)
         print(f"{label}: {med:,.0f} round trips/s (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz")
+        return med / 250.0
     finally:
         child.kill()
         child.wait()
@@ -145,6 +146,58 @@ def bench_lockstep() -> None:
 
     med, runs = _median_runs(run, 3)
     print(f"real-time factor: {med:.1f}x (median of {len(runs)}: {', '.join(f'{r:.1f}' for r in runs)})")
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if cores:  # the floor in the same run, pinned as quad-sim pins the pair
+        floor = _floor_run(f"floor, both processes pinned to core {cores[0]}", cores[0])
+        print(f"lockstep / floor: {med / floor:.2f} (sensors, estimator and telemetry on)")
+
+
+def bench_estimator() -> None:
+    """Per-step cost of the estimation chain: the simulator's sensors, the sensors' health, the EKF."""
+    from autopilot.estimation.ekf import Ekf
+    from autopilot.estimation.params import EkfParams
+    from autopilot.estimation.sensor_health import SensorHealth
+    from quadcore.frames import DEFAULT_HOME
+    from quadcore.wire import sim_layout as L
+    from sitl.sensors.suite import SensorParams, SensorSuite
+
+    print("## estimator: cost per 250 Hz step, called from Python, a parked vehicle with default sensor noise")
+    period = 4000
+    suite = SensorSuite(SensorParams.from_sim_params({}), np.random.SeedSequence(1), DEFAULT_HOME, period)
+    truth = np.zeros(L.TRUTH_SIZE)
+    truth[L.TRUTH_Q] = 1.0
+    truth[L.TRUTH_SF + 2] = -9.81
+    warm, n = 5000, 25_000
+    frames = [suite.sample(k * period, truth) for k in range(warm + n)]
+    t0 = time.perf_counter()
+    for k in range(warm, warm + n):
+        suite.sample(k * period, truth)
+    sample_us = (time.perf_counter() - t0) / n * 1e6
+    health = SensorHealth()
+    t0 = time.perf_counter()
+    for k in range(warm + n):
+        health.update(k * period, *frames[k])
+    health_us = (time.perf_counter() - t0) / (warm + n) * 1e6
+    ekf = Ekf(EkfParams())
+    ekf.set_home(DEFAULT_HOME)
+    for k in range(warm):  # align, pass the GPS checks, fuse
+        ekf.step(k * period, *frames[k])
+    clock = time.perf_counter_ns
+    chunks: list[tuple[list[int], list[int]]] = []
+    for c in range(5):  # five chunks of 5000 steps, on in simulated time
+        imu, gps = [], []
+        for k in range(warm + c * 5000, warm + (c + 1) * 5000):
+            sensors, fix = frames[k]
+            t = clock()
+            ekf.step(k * period, sensors, fix)
+            (imu if fix is None else gps).append(clock() - t)
+        chunks.append((imu, gps))
+    print(f"simulator: SensorSuite.sample: {sample_us:.1f} us")
+    print(f"autopilot: SensorHealth.update: {health_us:.1f} us")
+    for label, i in (("Ekf.step, IMU prediction only", 0), ("Ekf.step with a GPS sample (5 Hz)", 1)):
+        meds = [statistics.median(ch[i]) / 1000.0 for ch in chunks]
+        print(f"autopilot: {label}: {statistics.median(meds):.1f} us (medians of 5 chunks: "
+              f"{', '.join(f'{m:.1f}' for m in meds)})")
 
 
 def bench_campaign() -> None:
@@ -168,6 +221,7 @@ def bench_campaign() -> None:
 BENCHES = {
     "physics": bench_physics,
     "floor": bench_floor,
+    "estimator": bench_estimator,
     "lockstep": bench_lockstep,
     "campaign": bench_campaign,
     "reproduce": bench_reproduce,

@@ -11,7 +11,9 @@ One ``SimServer`` owns the UDP socket, the ``QuadModel``, the ``Environment``
 (SIM_* parameters, disturbances), the sensors and the optional ``ScenarioRunner``. Each period
 it fills the TRUTH vector (``quadcore.wire.sim_layout``) from the model, samples the sensors
 from it, and sends one datagram (HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED,
-HIL_GPS when the receiver has a fix to give; ``quadcore.wire.simlink``). MAV_CMD_INJECT_FAILURE
+HIL_GPS when the receiver has a fix to give, BATTERY_STATUS at BATTERY_RATE_HZ; ``quadcore.wire.simlink``).
+The flight battery (``sitl.battery``) is drained by the rotor speeds the autopilot commands, with
+the plant's rotor drag constant and the SIM_BATT_* parameters in force. MAV_CMD_INJECT_FAILURE
 in a COMMAND_LONG from the autopilot fails a sensor or a motor; it is answered by COMMAND_ACK.
 """
 
@@ -49,6 +51,8 @@ from quadcore.wire.simlink import (
 )
 from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
+from sitl.battery import BatteryParams, BatteryState
+from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 from sitl.sensors.suite import SensorParams, SensorSuite
 
@@ -61,6 +65,9 @@ WARNING_BUDGET = 20
 """Lines printed about rejected input before the rest is only counted (bad input must not flood stderr)."""
 PACING_SLACK_S = 0.25
 """A paced run more than this far behind its wall-clock schedule starts a new schedule instead of catching up."""
+
+BATTERY_RATE_HZ = 10
+"""Rate of the power module's BATTERY_STATUS on the simulator link, Hz (every 25th period at 250 Hz)."""
 
 _FORMULATION_CODE = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
 MOTOR_COUNT = 4
@@ -348,6 +355,14 @@ class SimServer:
         # At rest on the ground at home, rotors stopped (a vehicle starts disarmed); heading = -psi (docs/conventions.md).
         self.model.reset(eta=(0.0, 0.0, -math.radians(config.heading_deg)), w=np.zeros(4))
         self._plant_version = self.environment.plant_params_version
+        # The flight battery: stepped at BATTERY_RATE_HZ on the mean shaft power of the periods in
+        # between (sum w^3 accumulated each period; see _battery_report).
+        self._batt_params = BatteryParams.from_sim_params(self.environment.param_values(), self.model.params)
+        self._batt_state = BatteryState.full(self._batt_params)
+        self._batt_w3 = 0.0  # sum over the periods since the last report of sum_i |w_i|^3, (rad/s)^3
+        self._batt_periods = 0
+        self._batt_every = max(1, config.rate // BATTERY_RATE_HZ)
+        self._batt_vec = np.zeros(L.BATT_SIZE)
         self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None
         # A ramp moves its parameters every period; without one the runner has nothing to do between events.
         self._scenario_ramps = config.scenario is not None and any(
@@ -535,6 +550,15 @@ class SimServer:
             env.start_flight(self._time_usec / 1e6)
         self._environment_step(self._time_usec / 1e6)
         model.step(w, self._substeps)
+        # The battery's load over this period: the commanded speeds (the rotors follow them at once),
+        # a rotor failed off by INJECT_FAILURE draws nothing.
+        w0, w1, w2, w3 = abs(w[0]), abs(w[1]), abs(w[2]), abs(w[3])
+        if self._motors_off:
+            off = self._motors_off
+            w0, w1, w2, w3 = (0.0 if off & 1 else w0), (0.0 if off & 2 else w1), (0.0 if off & 4 else w2), \
+                (0.0 if off & 8 else w3)
+        self._batt_w3 += w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3
+        self._batt_periods += 1
         self._steps += 1
         self.counters.steps = self._steps
         self._time_usec = self._steps * self._period_us
@@ -579,6 +603,7 @@ class SimServer:
             model.params = env.plant_params()
             self._w_max = model.params.w_max
             self._g = model.params.g
+            self._sync_battery_params()  # the rotor drag constant b (SIM_YAWDRAG_SCL) is the plant's
 
     def _apply_scenario(self, t: float) -> None:
         before = self.environment.param_values()
@@ -591,12 +616,16 @@ class SimServer:
             for text in applied:
                 self._say(f"scenario: {text}")
             sensors = False
+            battery = False
             for name, value in self.environment.param_values().items():
                 if before[name] != value:  # keep the autopilot's copy of the SIM_* table in step
                     self._send_param(name, value)
                     sensors = sensors or name in self._sensor_names
+                    battery = battery or name.startswith("SIM_BATT_")
             if sensors:
                 self._sync_sensor_params()
+            if battery:
+                self._sync_battery_params()
         self._sync_speedup()  # a ramp may move SIM_SPEEDUP without an event
 
     def _refresh_state(self) -> None:
@@ -615,9 +644,43 @@ class SimServer:
             self._imu_prev[4:7] = self._truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
         self._imu_prev_us = self._time_usec
         sensors, gps = self.sensors.sample(self._time_usec, self._truth)
-        self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps)
+        battery = self._battery_report() if self._steps % self._batt_every == 0 else None
+        self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps, battery)
         if self._log is not None:
             self._log.append(self._time_usec / 1e6, model.x, self._eta, model.w)
+
+    def _battery_report(self) -> np.ndarray:
+        """Step the battery over the periods since the last report; the BATT vector of its reading.
+
+        One step of ``sitl.battery.step`` per report (10 Hz), not per period: the step costs ~20 us
+        of Python, a fifth of the lockstep budget. Its load is the mean shaft power of the periods
+        in between (the rotors at w_eq, with 4 w_eq^3 = the mean of sum_i |w_i|^3, give exactly it),
+        so the charge and energy drawn are those of the mean power; the current's curvature in the
+        power within a 0.1 s window is all that is lost (I = P / E + R P^2 / E^3 + ...).
+        """
+        n = self._batt_periods
+        dt = n * self._period_s
+        w_eq = (self._batt_w3 / n / 4.0) ** (1.0 / 3.0) if n else 0.0
+        self._batt_w3, self._batt_periods = 0.0, 0
+        self._batt_state, r = battery_step(self._batt_state, (w_eq, w_eq, w_eq, w_eq), dt, self._batt_params)
+        v = self._batt_vec
+        v[L.BATT_VOLTAGE] = r.voltage_v
+        v[L.BATT_CURRENT] = r.current_a
+        v[L.BATT_CONSUMED] = r.consumed_mah
+        v[L.BATT_REMAINING] = r.remaining
+        v[L.BATT_TEMP] = r.temperature_c
+        v[L.BATT_CELLS] = self._batt_params.cells
+        v[L.BATT_ENERGY] = self._batt_state.energy_j
+        return v
+
+    def _sync_battery_params(self) -> None:
+        """The SIM_BATT_* values and the plant's b in force from the next battery step.
+
+        The pack keeps the charge it has delivered: a new SIM_BATT_CAP_AH is a pack of that size
+        with as much drawn from it (remaining = 1 - consumed / capacity), as a ground station
+        expects of a capacity setting; a changed voltage rescales the discharge curve.
+        """
+        self._batt_params = BatteryParams.from_sim_params(self.environment.param_values(), self.model.params)
 
     def _send(self, data: bytes) -> None:
         try:
@@ -683,6 +746,8 @@ class SimServer:
         self._sync_speedup()
         if msg.name in self._sensor_names:
             self._sync_sensor_params()
+        if msg.name.startswith("SIM_BATT_"):
+            self._sync_battery_params()
         self._send_param(msg.name, value)
         held = self._held
         if held is not None and not self._holding():  # released: the period held back runs now

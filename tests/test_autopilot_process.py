@@ -46,12 +46,15 @@ from autopilot.mavlink.telemetry import (
     DEFAULT_INTERVALS_US,
     PX4_FLIGHT_SW_VERSION,
     SENSORS_PRESENT,
-    BatteryModel,
     LocalGeodetic,
     ProtocolVersionMessage,
     Telemetry,
 )
+from autopilot.safety.battery_monitor import BatteryMonitor
 from quadcore.frames import DEFAULT_HOME, GeoOrigin
+from quadcore.wire import sim_layout as L
+from sitl.battery import BatteryParams, BatteryState, open_circuit_voltage
+from sitl.battery import step as battery_step
 from tests.test_simlink_codec import FakeSitl, rest_period
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402 - the dialect the vehicle speaks
@@ -199,17 +202,24 @@ class _Recorder:
 def _fly_telemetry(seconds: float, healthy=lambda: True, home=DEFAULT_HOME, period_us: int = 4000,
                    speedup: float = 1.0):  # fmt: skip
     """The telemetry of a vehicle at rest, driven the way the app drives it (tick per state, wall_tick
-    between), with a wall clock running ``speedup`` times slower than simulated time."""
+    between), with a wall clock running ``speedup`` times slower than simulated time; the simulator's
+    default pack reports at rest (avionics current only) every 100 ms, as the SITL sends it."""
     wall = [1000.0]
     fc = FlightController()
     rec = _Recorder()
-    tel = Telemetry(fc, rec, rec, 61, sim_healthy=healthy, clock=lambda: wall[0])
+    monitor = BatteryMonitor()
+    tel = Telemetry(fc, rec, rec, 61, sim_healthy=healthy, clock=lambda: wall[0], battery=monitor)
     z = np.zeros(3)
     if home is not None:
         fc.set_home(home)
+    pack, batt = BatteryState.full(BatteryParams()), np.zeros(L.BATT_SIZE)
     for k in range(int(round(seconds * 1e6 / period_us))):
         t_us = k * period_us
         wall[0] = 1000.0 + t_us * 1e-6 / speedup
+        if t_us % 100_000 == 0:
+            pack, r = battery_step(pack, (0.0,) * 4, 0.1 if t_us else 0.0, BatteryParams())
+            batt[:] = (r.voltage_v, r.current_a, r.consumed_mah, r.remaining, r.temperature_c, 3, pack.energy_j)
+            monitor.update(batt, fc.armed, t_us * 1e-6)
         w = fc.step(Estimate(t_us * 1e-6, z, z, z, z, z))
         tel.tick(t_us, w)
         tel.wall_tick()
@@ -324,13 +334,20 @@ def test_events_battery_and_offboard_target():
     tel.tick(t_us, w)
     hb = [m for m in rec.msgs if m.get_type() == "HEARTBEAT"]
     assert hb and hb[0].base_mode & 128 and hb[0].system_status == mavlink.MAV_STATE_ACTIVE  # at once, not at 1 Hz
-    # Battery: linear in armed time, floor 50 %.
-    b = BatteryModel()
-    assert b.remaining(0.0) == 1.0 and b.remaining(150.0) == pytest.approx(0.75) and b.remaining(1e6) == 0.5
-    assert 4 * b.cell_voltage(0.5) == pytest.approx(15.4)
-    tel._armed_time = 1e6
+    # Battery: the simulator's report (a full 3S pack at rest: 12.6 V less 0.5 A through 0.04 ohm).
     status = tel.battery_status()
-    assert status.battery_remaining == 50 and status.voltages[:5] == [3850, 3850, 3850, 3850, 65535]
+    assert status.voltages[:4] == [4193, 4193, 4193, 65535] and status.voltages_ext == [0, 0, 0, 0]
+    assert status.current_battery == 50 and status.battery_remaining == 100
+    assert status.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_OK and status.time_remaining == 0  # no estimate yet
+    sys_status = tel.sys_status()
+    assert (sys_status.voltage_battery, sys_status.current_battery, sys_status.battery_remaining) == (12580, 50, 100)
+    # A critical report: charge_state, the battery health bit clears, and not ready to arm.
+    tel.battery.update(np.array([10.5, 14.0, 2820.0, 0.06, 30.0, 3, 1e5]), False, 0.6)
+    status, bits = tel.battery_status(), tel.sys_status().onboard_control_sensors_health
+    assert status.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL and status.battery_remaining == 6
+    assert status.current_consumed == 2820 and status.energy_consumed == 1000 and status.temperature == 3000
+    assert not bits & mavlink.MAV_SYS_STATUS_SENSOR_BATTERY and not bits & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert tel.battery.arming_refusal() == "battery critical: 6% left (below 7%)"
     fc.offboard_setpoint(np.array([1.0, 2.0, -3.0]), None, None, time.monotonic())
     assert fc.set_mode(FlightMode.OFFBOARD).result == 0
     target = tel.position_target_local_ned()
@@ -664,7 +681,15 @@ def test_health_home_and_position_once_ready(vehicle):
     status = last["SYS_STATUS"]
     assert status.onboard_control_sensors_present == status.onboard_control_sensors_enabled == SENSORS_PRESENT
     assert status.onboard_control_sensors_health == HEALTHY  # MAVSDK: gyro, accel, mag, GPS, armable
-    assert status.voltage_battery == 16800 and status.battery_remaining == 100
+    # The simulator's pack at rest (SIM_BATT_VOLTAGE 12.6 V, 3 cells, 3 Ah): its open-circuit voltage at
+    # the charge drawn so far (BATTERY_STATUS), less the avionics' 0.5 A through SIM_BATT_RES_OHM, in
+    # whole mV a cell (12579 mV when full). Remaining rounded up, as PX4.
+    params, batt = BatteryParams(), last["BATTERY_STATUS"]
+    remaining = 1.0 - batt.current_consumed / 3000.0
+    expected_mv = (open_circuit_voltage(remaining, params) - 0.5 * params.resistance_ohm) * 1000
+    assert abs(status.voltage_battery - expected_mv) <= 6 and 12400 < status.voltage_battery <= 12579
+    assert status.battery_remaining == batt.battery_remaining == math.ceil(remaining * 100 - 1e-9)
+    assert status.current_battery == 50  # SIM_BATT_AVION_A, disarmed
     home = last["HOME_POSITION"]
     assert (home.latitude, home.longitude, home.altitude) == (-353632610, 1491652300, 584000)
     gpi = last["GLOBAL_POSITION_INT"]

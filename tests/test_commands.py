@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.estimation.estimate import Estimate
+from autopilot.events import StatusText
 from autopilot.flight import CommandResult, FlightController, FlightMode
 from autopilot.mavlink.commands import CommandProtocol, statustext
 from autopilot.mavlink.modes import (
@@ -547,7 +548,7 @@ def test_long_statustext_arrives_in_id_chunks_that_pymavlink_decodes_and_joins()
 
 
 def _saturation_texts(flight):
-    return [e.text for e in flight.events if e.kind == "statustext" and e.text.startswith("Rotors saturated")]
+    return [e.text for e in flight.events if isinstance(e, StatusText) and e.text.startswith("Rotors saturated")]
 
 
 def test_a_calm_square_flight_reports_no_rotor_saturation():

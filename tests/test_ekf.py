@@ -1,8 +1,10 @@
 """The estimator against truth: analytic trajectories, synthetic noisy sensors made here, errors measured.
 
 Truth: a smooth NED trajectory p(t) and heading; velocity and acceleration by central differences on
-the 4 ms grid; attitude from the thrust direction (a multicopter's body z axis is along -(a - g));
-body rates from successive attitudes; specific force R^T (a - g). Sensors: accelerometer white
+the 4 ms grid; the vehicle's linear drag -MCOEF (v - wind) (Luukkonen Eq. 21 over the mass: the
+simulator's plant); attitude from the thrust direction (a multicopter's body z axis is along
+-(a - g - drag)); body rates from successive attitudes; specific force R^T (a - g), whose body x/y
+part is the drag the estimator's drag fusion reads. Sensors: accelerometer white
 0.02 m/s^2 + bias, gyro white 0.003 rad/s + bias 0.005 rad/s, magnetometer (CMAC-like field,
 declination 12 deg) + 0.005 gauss, baro 0.3 m, GPS at 5 Hz with a 200 ms lag, position error a
 Gauss-Markov walk (0.5 m, 30 s) plus 0.2 m white, velocity 0.1 m/s. Every number is against truth.
@@ -14,6 +16,7 @@ import math
 import subprocess
 import sys
 import timeit
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -68,13 +71,15 @@ def shuttle(t):
     return p, np.full(t.size, 0.3)
 
 
-def make_truth(traj, duration):
+def make_truth(traj, duration, wind=(0.0, 0.0), mcoef=EkfParams().mcoef):
     t = (np.arange(int(round(duration / DT))) + 1) * DT
     p, yaw = traj(t)
     v = np.gradient(p, DT, axis=0)
     a = np.gradient(v, DT, axis=0)
     f = a - np.array([0.0, 0.0, G])  # specific force, NED
-    zb = -f / np.linalg.norm(f, axis=1)[:, None]
+    drag = -mcoef * (v - np.array([wind[0], wind[1], 0.0]))
+    thrust = f - drag  # what the rotors must give: the body z axis is along it
+    zb = -thrust / np.linalg.norm(thrust, axis=1)[:, None]
     xc = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
     yb = np.cross(zb, xc)
     yb /= np.linalg.norm(yb, axis=1)[:, None]
@@ -88,8 +93,12 @@ def make_truth(traj, duration):
     return {"t": t, "p": p, "v": v, "R": R, "rot": rot, "gyro": gyro, "sf": sf, "yaw": yaw}
 
 
-def run(truth, params=PARAMS, seed=1, acc_bias=(0.05, -0.05, 0.1), glitch=None, gps_off_after=None, gm_sigma=0.5):
-    """Fly the estimator through truth's sensors; returns per-step errors and everything it said."""
+def run(truth, params=PARAMS, seed=1, acc_bias=(0.05, -0.05, 0.1), glitch=None, gps_off_after=None, gm_sigma=0.5,
+        gyro_out=None):
+    """Fly the estimator through truth's sensors; returns per-step errors and everything it said.
+
+    gyro_out = (t0, t1): the gyro fails at t0: two samples of garbage (25 rad/s, sent as fresh, as the
+    first samples of a GARBAGE failure pass the health check), then no gyro fields until t1."""
     n = truth["t"].size
     ss = np.random.SeedSequence(seed).spawn(5)
     r_imu, r_mag, r_baro, r_gps, r_gm = (np.random.default_rng(s) for s in ss)
@@ -116,6 +125,12 @@ def run(truth, params=PARAMS, seed=1, acc_bias=(0.05, -0.05, 0.1), glitch=None, 
         sensors[L.SENSOR_PALT] = palt[k]
         gps = None
         t = truth["t"][k]
+        sensors[L.SENSOR_FIELDS] = L.FIELD_ALL
+        if gyro_out is not None and gyro_out[0] <= t < gyro_out[1]:
+            if t < gyro_out[0] + 2 * DT - 1e-9:
+                sensors[L.SENSOR_GYRO:L.SENSOR_GYRO + 3] = (25.0, -25.0, 25.0)
+            else:
+                sensors[L.SENSOR_FIELDS] = L.FIELD_ALL & ~L.FIELD_GYRO
         if k % GPS_PERIOD == 0 and k >= lag and (gps_off_after is None or t < gps_off_after):
             gm = beta * gm + math.sqrt(1.0 - beta * beta) * r_gm.normal(0.0, gm_sigma, 3) * np.array([1.0, 1.0, 1.5])
             gm_trace.append((t, gm[0], gm[1]))
@@ -144,6 +159,7 @@ def run(truth, params=PARAMS, seed=1, acc_bias=(0.05, -0.05, 0.1), glitch=None, 
     err_p = est_p - truth["p"]
     err_v = est_v - truth["v"]
     return {"t": truth["t"], "err_p": err_p, "err_v": err_v, "tilt": tilt, "heading": heading, "ekf": ekf,
+            "est_v": est_v,
             "statuses": statuses, "events": events, "gm": np.array(gm_trace)}  # fmt: skip
 
 
@@ -260,6 +276,56 @@ def test_gps_loss_dead_reckons_then_invalidates_position():
     drift = float(np.max(np.linalg.norm(res["err_p"][m, :2], axis=1)))
     print(f"GPS loss: horizontal error within EKF2_NOAID_TOUT {drift:.2f} m")
     assert drift < 3.0
+
+
+def _loss_errors(res, t_off, span=20.0):
+    m = (res["t"] >= t_off) & (res["t"] < t_off + span)
+    at = int(np.searchsorted(res["t"], t_off))
+    drift = np.linalg.norm(res["err_p"][m, :2] - res["err_p"][at, :2], axis=1)
+    return float(res["tilt"][m].max()), float(np.linalg.norm(res["err_v"][m, :2], axis=1).max()), float(drift.max())
+
+
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (3.0, -2.0)], ids=["calm", "wind 3.6 m/s"])
+def test_gps_loss_in_hover_drag_fusion_bounds_velocity_and_tilt(wind):
+    """20 s of hover without GNSS. The horizontal accelerometer bias (0.07 m/s^2 here) and the tilt are
+    one unobservable sum in hover; without drag fusion the filter's residual of it integrates into the
+    velocity and the tilt error grows with the gyro bias error. The drag (f_xy = -mcoef R^T (v - w)) keeps
+    the velocity relative to the air, and with the wind learnt while GNSS aided, the velocity itself."""
+    truth = make_truth(hover, 65.0, wind=wind)
+    on = run(truth, gps_off_after=45.0, seed=8)
+    off = run(truth, params=replace(PARAMS, drag_ctrl=0), gps_off_after=45.0, seed=8)
+    tilt_on, vel_on, drift_on = _loss_errors(on, 45.0)
+    tilt_off, vel_off, drift_off = _loss_errors(off, 45.0)
+    w = on["ekf"].wind_ne
+    print(f"GPS loss in hover, wind {wind}: drag fusion on: tilt error max {tilt_on:.2f} deg, velocity error max "
+          f"{vel_on:.3f} m/s, position drift {drift_on:.2f} m, wind estimate {w.round(2)}; off: tilt {tilt_off:.2f} deg, "
+          f"velocity {vel_off:.3f} m/s, drift {drift_off:.2f} m")
+    # In wind the true tilt is ~11 deg and the wind / accelerometer-bias split is only as good as the hover lets it.
+    assert tilt_on < (1.0 if wind == (0.0, 0.0) else 1.5) and vel_on < 0.25 and drift_on < 2.0
+    assert np.all(np.abs(w - np.asarray(wind)) < 0.3)
+    if wind == (0.0, 0.0):
+        assert drift_off > 2.0 * drift_on  # what the drag buys (without it the wind case is worse still)
+
+
+def test_gyro_failure_abandons_attitude_and_realigns_keeping_the_biases():
+    """Two garbage gyro samples, then 3 s without gyro fields, on the ground: the filter drops its
+    attitude (it cannot hold a stale rate for 3 s), re-aligns when the gyro is back, re-starts GNSS
+    fusion and converges again; the gyro bias it had learnt survives."""
+    res = run(make_truth(hover, 70.0), gyro_out=(40.0, 43.0), seed=9, gm_sigma=0.15)
+    texts = [(t, text) for t, _, text in res["events"]]
+    lost = [t for t, text in texts if "IMU data lost" in text]
+    assert lost and 40.0 < lost[0] < 40.1
+    during = [s for t, s in res["statuses"] if 40.1 < t < 43.0]
+    assert during and not any(s.attitude_valid for s in during)
+    conv = [t for t, text in texts if text == "EKF: converged"]
+    again = [t for t, s in res["statuses"] if t > 43.0 and s.converged]
+    assert again, "never converged again"
+    print(f"gyro out 3 s: attitude abandoned after {lost[0] - 40.0:.3f} s, converged again {again[0] - 43.0:.1f} s "
+          f"after the gyro is back; first convergence at {conv[0]:.1f} s")
+    assert again[0] - 43.0 < 5.0
+    late = errors(res, 50.0)  # the re-started GNSS fusion begins from one fix (0.15 m walk + 0.2 m white)
+    assert late["tilt"] < 0.5 and late["h"] < 0.45 and late["heading"] < 2.0
+    assert np.all(np.abs(res["ekf"].gyro_bias - np.array([0.005, -0.004, 0.003])) < 0.002)
 
 
 def test_latency_compensation_matters_while_accelerating():

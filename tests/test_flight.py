@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.events import ItemReached, StatusText
 from autopilot.flight import FlightMode, LandedState, MissionState
 from autopilot.parameters import default_flight_settings
 
@@ -22,7 +23,7 @@ MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 
 
 def reached(flight) -> list[int]:
-    return [e.seq for e in flight.events if e.kind == "item_reached"]
+    return [e.seq for e in flight.events if isinstance(e, ItemReached)]
 
 
 def fly_square(settings=None, wind_model_y=0.0):
@@ -158,7 +159,7 @@ def test_a_do_jump_loop_without_navigation_does_not_hang_the_autopilot():
     assert f.fc.arm().result == 0  # returns
     f.run(1)
     assert f.fc.mission_state is MissionState.COMPLETE
-    assert any("DO_JUMP loop" in e.text for e in f.events)
+    assert any("DO_JUMP loop" in e.text for e in f.events if isinstance(e, StatusText))
 
 
 def test_cruise_speed_parameter_applies_at_once_and_do_change_speed_overrides_it():
@@ -199,4 +200,4 @@ def test_rotor_saturation_is_counted_and_reported():
     f.model.env[dyn.E_MUL + 1] = 0.2  # rotor 2 nearly dead: roll needs more than the rotors have
     f.run(1)
     assert f.fc.saturations > 0
-    assert any(e.text.startswith("Rotors saturated") for e in f.events)
+    assert any(e.text.startswith("Rotors saturated") for e in f.events if isinstance(e, StatusText))

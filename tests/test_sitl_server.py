@@ -138,8 +138,9 @@ class FakeAutopilot:
                 continue
             msgs = mavlink.MAVLink(None).parse_buffer(data) or []
             kinds = [m.get_type() for m in msgs]
-            if kinds[:4] == PERIOD_KINDS and kinds[4:] in ([], ["HIL_GPS"]):
-                return State(data, msgs[0].time_usec, *msgs)
+            if kinds[:4] == PERIOD_KINDS and kinds[4:] in ([], ["HIL_GPS"], ["BATTERY_STATUS"],
+                                                           ["HIL_GPS", "BATTERY_STATUS"]):
+                return State(data, msgs[0].time_usec, *(m for m in msgs if m.get_type() != "BATTERY_STATUS"))
             for m in msgs:
                 if m.get_type() == "HEARTBEAT":
                     assert (m.get_srcSystem(), m.get_srcComponent()) == (self.inst + 1, 25)
@@ -703,7 +704,7 @@ def test_sim_sensor_parameters_reach_the_sensors_at_the_next_period():
                 kinds = [m.get_type() for m in parser.parse_buffer(sink.recv(65535)) or []]
                 if kinds[:1] == ["HIL_SENSOR"]:
                     break
-            n += kinds[-1] == "HIL_GPS"
+            n += "HIL_GPS" in kinds
         return n
 
     try:

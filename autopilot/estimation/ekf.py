@@ -2,17 +2,19 @@
 
 Filter. Error-state (multiplicative) EKF, as PX4's EKF2 since v1.14: the nominal state is
 attitude quaternion q (body FRD -> NED), velocity v and position p (NED about home), gyro bias b_g,
-accelerometer bias b_a and a barometer offset b_b (17 numbers); the covariance P is kept over the
-16-dimensional error state (d_theta, dv, dp, db_g, db_a, db_b), with the attitude error a small
+accelerometer bias b_a, a barometer offset b_b and the horizontal wind w (19 numbers); the covariance P
+is kept over the 18-dimensional error state (d_theta, dv, dp, db_g, db_a, db_b, dw), with the attitude error a small
 rotation in the NED frame (R_true = (I + [d_theta]x) R). Why error-state: the quaternion's unit norm
 is never a filter constraint (the error is a 3-vector, P is never singular along it), and the error
 dynamics are near-linear at the small errors a running filter has, so the Jacobians below stay
 accurate; a full-state EKF would need a 4x4 quaternion block with a rank deficiency.
 
-Prediction, every control period, from the IMU sample (zero-order hold of the last good one if a
-sensor's fields_updated bits are clear):
+Prediction, every control period, from the IMU sample (zero-order hold of the last fresh one for at most
+IMU_HOLD_S if a sensor's fields_updated bits are clear; longer, the IMU is lost: the attitude is abandoned
+and re-aligned, biases kept, when both units deliver again; see _abandon_attitude):
     q <- q (x) exp((w_m - b_g) dt),  a = R (f_m - b_a) + (0, 0, g),  p <- p + v dt + a dt^2/2,  v <- v + a dt
-    F = I + A dt with  d_theta' = -R db_g,  dv' = -[R f]x d_theta - R db_a,  dp' = dv
+    F = I + A dt with  d_theta' = -R db_g,  dv' = -[R f]x d_theta - R db_a,  dp' = dv  (w: a random walk,
+    EKF2_WIND_NSD); F P F^T is formed from A's 27 non-zeros, not as two dense products.
 Process noise follows PX4's parameter semantics: PX4 adds (sigma dt_ekf)^2 per prediction at its
 EKF2_PREDICT_US = 10 ms, i.e. sigma^2 x 0.01 s of variance per second; we predict every 4 ms and add
 the same variance per second, so the EKF2_* noise values mean what they mean on PX4.
@@ -32,7 +34,13 @@ GNSS horizontal position (noise max(eph, EKF2_GPS_P_NOISE)), 3D velocity (EKF2_G
 down), GNSS height (max(epv, 1.5 EKF2_GPS_P_NOISE)) only while no baro is fused (the baro is the
 height reference, as PX4 with EKF2_HGT_REF = baro; see _fuse_gps), baro height h = -p_d + b_b (EKF2_BARO_NOISE; b_b starts at the first pressure altitude, so the boot
 height is 0), magnetic heading psi = decl - atan2(m_h,y, m_h,x) with m_h the measured field de-tilted
-by the estimated roll and pitch (EKF2_HEAD_NOISE). Local NED from lat/lon uses the WGS-84 radii of
+by the estimated roll and pitch (EKF2_HEAD_NOISE), and multirotor drag (EKF2_DRAG_CTRL, EKF2_MCOEF,
+EKF2_DRAG_NOISE): the body x/y specific force averaged over DRAG_PERIOD_S is -mcoef R^T (v - w) + b_a
+(see _fuse_drag). Why drag: in hover the tilt and the horizontal accelerometer bias are one unobservable
+sum; once GNSS is lost the filter's residual of it (measured 0.05 m/s^2 in SITL after 12 s of aiding)
+integrates into the velocity, and the vehicle, flying on that velocity, went 11 m in the 19 s of a
+position-loss landing and tilted ever more against its own drag. The drag keeps the velocity relative
+to the air observable, and the wind, learnt while GNSS aided, turns it into the velocity. Local NED from lat/lon uses the WGS-84 radii of
 curvature at the origin (equirectangular; under 2 cm of error within 1 km of home).
 
 Gating: a sample is fused only if every component's |innovation| < gate x sqrt(S) (EKF2_GPS_P_GATE,
@@ -117,11 +125,12 @@ P_GPS_V_GATE, P_GPS_RST, P_GPS_RST_V, P_REQ_EPH, P_REQ_EPV = 5, 6, 7, 8, 9
 P_REQ_NSATS, P_REQ_GPS_H, P_BARO_NOISE, P_BARO_GATE, P_HEAD_NOISE = 10, 11, 12, 13, 14
 P_HDG_GATE, P_ACC_NOISE, P_GYR_NOISE, P_ACC_B_NOISE, P_GYR_B_NOISE = 15, 16, 17, 18, 19
 P_ABIAS_INIT, P_GBIAS_INIT, P_ANGERR_INIT, P_NOAID_TOUT, P_NOAID_NOISE = 20, 21, 22, 23, 24
+P_DRAG_CTRL, P_MCOEF, P_DRAG_NOISE, P_WIND_NSD = 25, 26, 27, 28
 
 # Nominal state x.
-X_Q, X_V, X_P, X_BG, X_BA, X_BB, X_SIZE = 0, 4, 7, 10, 13, 16, 17
+X_Q, X_V, X_P, X_BG, X_BA, X_BB, X_W, X_SIZE = 0, 4, 7, 10, 13, 16, 17, 19
 # Error state (rows of P).
-E_TH, E_V, E_P, E_BG, E_BA, E_BB, E_SIZE = 0, 3, 6, 9, 12, 15, 16
+E_TH, E_V, E_P, E_BG, E_BA, E_BB, E_W, E_SIZE = 0, 3, 6, 9, 12, 15, 16, 18
 
 # Ring-buffer entry: t_us, dt, acc(3), gyro(3), mag(3), mag fresh, pressure altitude, baro fresh.
 B_T, B_DT, B_ACC, B_GYR, B_MAG, B_MAGOK, B_PALT, B_BAROK, B_W = 0, 1, 2, 5, 8, 11, 12, 13, 14
@@ -133,9 +142,11 @@ BUF_CAP = 512
  S_LP_ACC, S_LP_MAG, S_LP_PALT, S_LP_N, S_MAG_N, S_BARO_N, S_DECL, S_HOME, S_LAT0, S_LON0, S_ALT0, S_SCALE_N,
  S_SCALE_E, S_G, S_GPS_ON, S_EVER_GPS, S_T_POS, S_T_VEL, S_T_HGT, S_T_BARO, S_T_MAG, S_T_PASS, S_VEL_CONT,
  S_REJECT, S_FAKE_ON, S_FAKE_N, S_FAKE_E, S_T_FAKE, S_R_POS, S_R_VEL, S_R_HGT, S_R_MAG, S_F_POS, S_F_VEL,
- S_F_HGT, S_F_MAG, S_DR, S_PVALID, S_CONV, S_GPS_OK_NOW, S_BARO_INIT, S_T_GPS, S_RESETS, S_SIZE) = (
+ S_F_HGT, S_F_MAG, S_DR, S_PVALID, S_CONV, S_GPS_OK_NOW, S_BARO_INIT, S_T_GPS, S_RESETS, S_T_ACC_NEW,
+ S_T_GYR_NEW, S_REALIGN, S_DRAG_X, S_DRAG_Y, S_DRAG_N, S_DRAG_DT, S_T_DRAG, S_R_DRAG, S_SIZE) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 15, 18, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36,
-    37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62)
+    37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63,
+    64, 65, 66, 67, 68, 69, 70, 71)
 
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
@@ -150,9 +161,16 @@ EV_GPS_REGAINED = 256
 EV_POS_INVALID = 512
 EV_CONVERGED = 1024
 EV_CONVERGENCE_LOST = 2048
+EV_IMU_LOST = 4096
 
 ALIGN_S = 0.5
 """Seconds of IMU data averaged before the tilt (and heading) alignment."""
+IMU_HOLD_S = 0.02
+"""A missing gyro or accelerometer sample is replaced by the last fresh one for this long (5 periods: a
+dropped frame or two). Longer, the IMU is lost: the attitude is abandoned and re-aligned when both are back.
+Holding longer would integrate a stale rate: a unit that failed to GARBAGE has its first sample or two
+passed as healthy (half of its vectors are inside the range sphere), and holding such a 20 rad/s sample
+for the 3 s of an outage spun the attitude through hundreds of degrees."""
 DEAD_RECKONING_S = 1.0
 """No horizontal aiding for this long (5 GNSS periods) is dead reckoning."""
 FAKE_POS_PERIOD_S = 0.2
@@ -160,6 +178,16 @@ FAKE_POS_PERIOD_S = 0.2
 BARO_OFFSET_NSD = 0.002
 """Random walk of the baro offset, m/sqrt(s): a slow drift (0.2 m in 3 hours at 1 sigma) that GNSS height
 keeps the offset's variance alive for GNSS height fusion when the baro has failed."""
+DRAG_PERIOD_S = 0.1
+"""The specific force is averaged over this long at the horizon before each drag fusion (as PX4 down-samples
+its drag samples): EKF2_DRAG_NOISE is the variance of such an average."""
+DRAG_GATE = 5.0
+"""Innovation gate of the drag fusion, standard deviations (PX4 has no parameter for it)."""
+DRAG_RESET_S = 1.0
+"""Drag rejected this long: the wind is reset to what the measured drag says (a take-off into a wind that
+the ground, where drag is held off by friction, could not show; a gust front)."""
+WIND_INIT_SD = 1.0
+"""Wind uncertainty (1 sigma) at start and after a wind reset, m/s (PX4's initial_wind_uncertainty)."""
 PX4_DT_EKF = 0.01
 """PX4's EKF2_PREDICT_US in s: the step at which its noise parameters add (sigma dt)^2 (module docstring)."""
 RATIO_TAU_S = 1.0
@@ -279,25 +307,43 @@ def _propagate(x, gyr, acc, dt, g):
 
 @njit(cache=True, error_model="numpy")
 def _predict(x, P, gyr, acc, dt, prm, g):
-    """Nominal step and covariance P <- F P F^T + Q."""
+    """Nominal step and covariance P <- F P F^T + Q, F = I + G with the sparse G of the module docstring.
+
+    F P F^T is formed as M = P + G P, then M + M G^T: G has 27 non-zeros, so this costs ~1,000
+    multiply-adds against ~11,700 for the two dense 18 x 18 products.
+    """
     R, fx, fy, fz = _propagate(x, gyr, acc, dt, g)
     a0 = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
     a1 = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
     a2 = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz
-    F = np.eye(E_SIZE)
-    for i in range(3):
-        for j in range(3):
-            F[E_TH + i, E_BG + j] = -R[i, j] * dt
-            F[E_V + i, E_BA + j] = -R[i, j] * dt
-        F[E_P + i, E_V + i] = dt
-    # -[a]x
-    F[E_V + 0, E_TH + 1] = a2 * dt
-    F[E_V + 0, E_TH + 2] = -a1 * dt
-    F[E_V + 1, E_TH + 0] = -a2 * dt
-    F[E_V + 1, E_TH + 2] = a0 * dt
-    F[E_V + 2, E_TH + 0] = a1 * dt
-    F[E_V + 2, E_TH + 1] = -a0 * dt
-    Pn = F @ P @ F.T
+    # -[a]x dt: the velocity error's dependence on the attitude error.
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2] = a2 * dt, -a1 * dt
+    S[1, 0], S[1, 2] = -a2 * dt, a0 * dt
+    S[2, 0], S[2, 1] = a1 * dt, -a0 * dt
+    Rd = R * dt
+    M = P.copy()
+    for c in range(E_SIZE):
+        for i in range(3):
+            th = 0.0
+            v = 0.0
+            for j in range(3):
+                th -= Rd[i, j] * P[E_BG + j, c]
+                v += S[i, j] * P[E_TH + j, c] - Rd[i, j] * P[E_BA + j, c]
+            M[E_TH + i, c] += th
+            M[E_V + i, c] += v
+            M[E_P + i, c] += dt * P[E_V + i, c]
+    Pn = M.copy()
+    for r in range(E_SIZE):
+        for i in range(3):
+            th = 0.0
+            v = 0.0
+            for j in range(3):
+                th -= Rd[i, j] * M[r, E_BG + j]
+                v += S[i, j] * M[r, E_TH + j] - Rd[i, j] * M[r, E_BA + j]
+            Pn[r, E_TH + i] += th
+            Pn[r, E_V + i] += v
+            Pn[r, E_P + i] += dt * M[r, E_V + i]
     k = PX4_DT_EKF * dt  # variance per step = sigma^2 * dt_ekf * dt (PX4's rate, see module docstring)
     qth = prm[P_GYR_NOISE] ** 2 * k
     qv = prm[P_ACC_NOISE] ** 2 * k
@@ -309,6 +355,9 @@ def _predict(x, P, gyr, acc, dt, prm, g):
         Pn[E_BG + i, E_BG + i] += qbg
         Pn[E_BA + i, E_BA + i] += qba
     Pn[E_BB, E_BB] += BARO_OFFSET_NSD**2 * dt
+    qw = prm[P_WIND_NSD] ** 2 * dt  # EKF2_WIND_NSD: a random walk, (m/s^2)/sqrt(Hz)
+    Pn[E_W, E_W] += qw
+    Pn[E_W + 1, E_W + 1] += qw
     # Symmetry against round-off; variances never negative.
     for i in range(E_SIZE):
         for j in range(i + 1, E_SIZE):
@@ -333,6 +382,8 @@ def _inject(x, dx):
         x[X_BG + i] += dx[E_BG + i]
         x[X_BA + i] += dx[E_BA + i]
     x[X_BB] += dx[E_BB]
+    x[X_W] += dx[E_W]
+    x[X_W + 1] += dx[E_W + 1]
 
 
 @njit(cache=True, error_model="numpy")
@@ -432,6 +483,61 @@ def _fuse_mag(x, P, st, prm, mx, my, mz):
 
 
 @njit(cache=True, error_model="numpy")
+def _drag_row(x, k, i, h):
+    """Drag prediction along body axis i (0 x, 1 y) and its measurement row h (see _fuse_drag)."""
+    R = _rot(x[X_Q:X_Q + 4])
+    u0, u1, u2 = x[X_V] - x[X_W], x[X_V + 1] - x[X_W + 1], x[X_V + 2]
+    b0, b1, b2 = R[0, i], R[1, i], R[2, i]  # row i of R^T
+    h[:] = 0.0
+    h[E_TH + 0] = -k * (b1 * u2 - b2 * u1)  # -k (row i of R^T [u]x)
+    h[E_TH + 1] = -k * (b2 * u0 - b0 * u2)
+    h[E_TH + 2] = -k * (b0 * u1 - b1 * u0)
+    h[E_V + 0], h[E_V + 1], h[E_V + 2] = -k * b0, -k * b1, -k * b2
+    h[E_W + 0], h[E_W + 1] = k * b0, k * b1
+    h[E_BA + i] = 1.0
+    return -k * (b0 * u0 + b1 * u1 + b2 * u2) + x[X_BA + i]
+
+
+@njit(cache=True, error_model="numpy")
+def _fuse_drag(x, P, st, prm, ax, ay):
+    """Multirotor momentum drag (PX4's EKF2_DRAG_CTRL with EKF2_MCOEF; ArduPilot's EK3_DRAG_MCOEF).
+
+    Thrust is along body z, so the specific force along body x and y is the air's push on the rotors:
+    f_xy = -mcoef (R^T (v - w))_xy + b_a,xy, w = (w_n, w_e, 0) the wind (the model's drag, Luukkonen
+    Eq. 21, is this with mcoef = A/m). (ax, ay) is the measured force averaged over DRAG_PERIOD_S.
+    It makes the velocity relative to the air observable: without GNSS it bounds the velocity (so the
+    tilt and the gyro bias stay observable, and the dead-reckoned position drifts with the wind
+    estimate's error instead of a double integral of the tilt error); with GNSS it estimates the wind
+    and separates the horizontal accelerometer bias from the tilt, which hover alone cannot.
+    Linearised about the estimate: v_body = R^T u + R^T [u]x d_theta (u = v - w, R_true = (I + [d_theta]x) R).
+    """
+    k = prm[P_MCOEF]
+    r = prm[P_DRAG_NOISE]  # a variance, (m/s^2)^2, as PX4's EKF2_DRAG_NOISE
+    h = np.zeros(E_SIZE)
+    worst = 0.0
+    for i in range(2):
+        pred = _drag_row(x, k, i, h)
+        worst = max(worst, _ratio((ax if i == 0 else ay) - pred, h @ (P @ h) + r, DRAG_GATE))
+    st[S_R_DRAG] = worst
+    if worst < 1.0:
+        for i in range(2):
+            pred = _drag_row(x, k, i, h)
+            _fuse(x, P, h, (ax if i == 0 else ay) - pred, r)
+        st[S_T_DRAG] = st[S_T_H]
+    elif st[S_T_H] - st[S_T_DRAG] > DRAG_RESET_S * 1e6:
+        # The air velocity the drag says (body z kept from the estimate), the wind that makes it so.
+        R = _rot(x[X_Q:X_Q + 4])
+        u0, u1, u2 = x[X_V] - x[X_W], x[X_V + 1] - x[X_W + 1], x[X_V + 2]
+        vb0 = -(ax - x[X_BA]) / k
+        vb1 = -(ay - x[X_BA + 1]) / k
+        vb2 = R[0, 2] * u0 + R[1, 2] * u1 + R[2, 2] * u2
+        for j in range(2):
+            x[X_W + j] = x[X_V + j] - (R[j, 0] * vb0 + R[j, 1] * vb1 + R[j, 2] * vb2)
+        _reset_block(P, E_W, 2, WIND_INIT_SD**2)
+        st[S_T_DRAG] = st[S_T_H]
+
+
+@njit(cache=True, error_model="numpy")
 def _fuse_fake_pos(x, P, st, prm):
     """Constant-position pseudo-measurement while no horizontal aiding (PX4's fake position)."""
     noise = prm[P_NOAID_NOISE] if st[S_EVER_GPS] != 0.0 else 0.5
@@ -444,9 +550,48 @@ def _fuse_fake_pos(x, P, st, prm):
 
 
 @njit(cache=True, error_model="numpy")
+def _abandon_attitude(st):
+    """The IMU is lost (no fresh gyro or accelerometer sample for IMU_HOLD_S): start a re-alignment.
+
+    Nothing integrated since the loss (nor the held or garbage samples before it) can be trusted, and
+    a filter predicting on nothing has no attitude; so, as at boot, it re-aligns from the specific
+    force and field averaged over ALIGN_S once the IMU delivers again, keeping what the outage did not
+    touch: the sensor biases and the baro offset (see _align). GNSS fusion restarts with a reset onto
+    GNSS (position and velocity were integrated on the same samples). Returns EV_IMU_LOST.
+    """
+    st[S_TILT] = 0.0
+    st[S_YAW] = 0.0
+    st[S_REALIGN] = 1.0
+    st[S_T_FIRST] = -1.0
+    st[S_LP_N] = 0.0
+    st[S_MAG_N] = 0.0
+    st[S_BARO_N] = 0.0
+    for i in range(3):
+        st[S_LP_ACC + i] = 0.0
+        st[S_LP_MAG + i] = 0.0
+    st[S_LP_PALT] = 0.0
+    st[S_COUNT] = 0.0  # the buffered samples are the suspect ones
+    st[S_GPS_ON] = 0.0
+    st[S_FAKE_ON] = 0.0
+    st[S_DRAG_X] = st[S_DRAG_Y] = st[S_DRAG_N] = st[S_DRAG_DT] = 0.0
+    return EV_IMU_LOST
+
+
+@njit(cache=True, error_model="numpy")
 def _align(x, P, st, prm):
-    """Tilt from the averaged specific force, heading from the averaged field (if any), zero motion."""
+    """Tilt from the averaged specific force, heading from the averaged field (if any), zero motion.
+
+    A re-alignment after an IMU loss (S_REALIGN) keeps the biases, the baro offset and their covariance
+    (the sensors are the same units; a gyro bias learnt over minutes is worth keeping) and the height
+    the baro gives with that offset.
+    """
+    realign = st[S_REALIGN] != 0.0
+    keep_pos = x[X_P:X_P + 2].copy()
+    keep_x = x[X_BG:X_SIZE].copy()
+    keep_p = P[E_BG:E_SIZE, E_BG:E_SIZE].copy()
     fx, fy, fz = st[S_LP_ACC], st[S_LP_ACC + 1], st[S_LP_ACC + 2]
+    if realign:  # the kept accelerometer bias and the tilt were learnt together: level with it removed
+        fx, fy, fz = fx - x[X_BA], fy - x[X_BA + 1], fz - x[X_BA + 2]
     roll = math.atan2(-fy, -fz)
     pitch = math.atan2(fx, math.sqrt(fy * fy + fz * fz))
     yaw = 0.0
@@ -467,7 +612,18 @@ def _align(x, P, st, prm):
     P[E_P + 2, E_P + 2] = 0.1**2  # the height at boot is 0 by definition (the baro offset absorbs it)
     # The offset is the averaged boot pressure altitude (height 0 by definition): known to a decimetre.
     P[E_BB, E_BB] = 0.1**2
-    if st[S_BARO_N] > 0.0:
+    P[E_W, E_W] = P[E_W + 1, E_W + 1] = WIND_INIT_SD**2
+    if realign:
+        x[X_P:X_P + 2] = keep_pos  # the last estimate: better than home until GNSS resets it
+        for i in range(2):
+            P[E_P + i, E_P + i] = prm[P_NOAID_NOISE] ** 2
+        x[X_BG:X_SIZE] = keep_x
+        P[E_BG:E_SIZE, E_BG:E_SIZE] = keep_p
+        if st[S_BARO_N] > 0.0 and st[S_BARO_INIT] != 0.0:
+            x[X_P + 2] = x[X_BB] - st[S_LP_PALT]  # h = -p_d + b_b
+            P[E_P + 2, E_P + 2] = prm[P_BARO_NOISE] ** 2
+        st[S_REALIGN] = 0.0
+    elif st[S_BARO_N] > 0.0:
         x[X_BB] = st[S_LP_PALT]
         st[S_BARO_INIT] = 1.0
     st[S_TILT] = 1.0
@@ -607,18 +763,26 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     ev = 0
     g = st[S_G]
     fields = int(sensors[SENSOR_FIELDS])
-    if (fields & FIELD_ACC) == FIELD_ACC and math.isfinite(sensors[SENSOR_ACC]):
+    if (fields & FIELD_ACC) == FIELD_ACC and math.isfinite(sensors[SENSOR_ACC] + sensors[SENSOR_ACC + 1]
+                                                       + sensors[SENSOR_ACC + 2]):
         st[S_ACC:S_ACC + 3] = sensors[SENSOR_ACC:SENSOR_ACC + 3]
         st[S_HAVE_ACC] = 1.0
-    if (fields & FIELD_GYRO) == FIELD_GYRO and math.isfinite(sensors[SENSOR_GYRO]):
+        st[S_T_ACC_NEW] = t_us
+    if (fields & FIELD_GYRO) == FIELD_GYRO and math.isfinite(sensors[SENSOR_GYRO] + sensors[SENSOR_GYRO + 1]
+                                                         + sensors[SENSOR_GYRO + 2]):
         st[S_GYR:S_GYR + 3] = sensors[SENSOR_GYRO:SENSOR_GYRO + 3]
         st[S_HAVE_GYR] = 1.0
+        st[S_T_GYR_NEW] = t_us
     mag_ok = (fields & FIELD_MAG) == FIELD_MAG and math.isfinite(sensors[SENSOR_MAG] + sensors[SENSOR_MAG + 1] + sensors[SENSOR_MAG + 2])
     baro_ok = (fields & FIELD_PALT) != 0 and math.isfinite(sensors[SENSOR_PALT])
     dt = 0.004 if st[S_T_PREV] < 0.0 else (t_us - st[S_T_PREV]) * 1e-6
     dt = min(0.05, max(1e-4, dt))
     st[S_T_PREV] = t_us
-    imu_ok = st[S_HAVE_ACC] != 0.0 and st[S_HAVE_GYR] != 0.0
+    hold_us = IMU_HOLD_S * 1e6
+    imu_ok = (st[S_HAVE_ACC] != 0.0 and st[S_HAVE_GYR] != 0.0 and t_us - st[S_T_ACC_NEW] <= hold_us
+              and t_us - st[S_T_GYR_NEW] <= hold_us)  # fmt: skip
+    if not imu_ok and st[S_TILT] != 0.0:
+        ev |= _abandon_attitude(st)
 
     # Averages for the alignment (running means from the first sample until aligned).
     if st[S_TILT] == 0.0 and imu_ok:
@@ -676,6 +840,14 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
         if e[B_MAGOK] != 0.0:
             ev |= _fuse_mag(x, P, st, prm, e[B_MAG], e[B_MAG + 1], e[B_MAG + 2])
             _lp(st, S_F_MAG, st[S_R_MAG], e[B_DT])
+        if prm[P_DRAG_CTRL] != 0.0 and prm[P_MCOEF] > 0.0:
+            st[S_DRAG_X] += e[B_ACC]
+            st[S_DRAG_Y] += e[B_ACC + 1]
+            st[S_DRAG_N] += 1.0
+            st[S_DRAG_DT] += e[B_DT]
+            if st[S_DRAG_DT] >= DRAG_PERIOD_S - 1e-6:
+                _fuse_drag(x, P, st, prm, st[S_DRAG_X] / st[S_DRAG_N], st[S_DRAG_Y] / st[S_DRAG_N])
+                st[S_DRAG_X] = st[S_DRAG_Y] = st[S_DRAG_N] = st[S_DRAG_DT] = 0.0
         # Unaided: hold the position (constant-position pseudo-measurement).
         th = st[S_T_H]
         aided = st[S_GPS_ON] != 0.0 and th - max(st[S_T_POS], st[S_T_VEL]) <= prm[P_NOAID_TOUT] * 1e6
@@ -761,6 +933,7 @@ _EVENT_TEXT = (
     (EV_GPS_REGAINED, MAV_SEVERITY_NOTICE, "EKF: GPS regained"),
     (EV_POS_INVALID, MAV_SEVERITY_CRITICAL, "EKF: no aiding for EKF2_NOAID_TOUT, position invalid"),
     (EV_CONVERGED, MAV_SEVERITY_INFO, "EKF: converged"),
+    (EV_IMU_LOST, MAV_SEVERITY_WARNING, "EKF: IMU data lost, attitude abandoned (re-aligns when it is back)"),
 )
 """What is announced. Convergence is a pre-arm quality, not a failure: losing it for a moment (the
 jolt of a touchdown) is not news, so EV_CONVERGENCE_LOST has no text and "converged" is told once;
@@ -872,6 +1045,11 @@ class Ekf:
     def accel_bias(self) -> np.ndarray:
         """Estimated accelerometer bias, FRD, m/s^2."""
         return self._x[X_BA:X_BA + 3].copy()
+
+    @property
+    def wind_ne(self) -> np.ndarray:
+        """Estimated horizontal wind (north, east), m/s: the drag fusion's (0 while it is off)."""
+        return self._x[X_W:X_W + 2].copy()
 
     @property
     def baro_offset(self) -> float:

@@ -6,6 +6,9 @@ parameter table gathers) and ``EkfParams.from_store`` reads the values back, con
 Defaults are PX4's (src/modules/ekf2/params_*.yaml, module.yaml). Where PX4 has no parameter for a
 choice this estimator makes, the name keeps PX4's style and the description says "not PX4":
 EKF2_GPS_RST_T and EKF2_GPS_RST_VT (see ``autopilot.estimation.ekf`` for the reset policy).
+Two defaults are this airframe's, not PX4's generic ones: EKF2_DRAG_CTRL = 1 (PX4: 0) and EKF2_MCOEF =
+the model's drag A/m. Without drag fusion a hovering multicopter's horizontal velocity is unobservable
+once GNSS is lost, and a 0.05 m/s^2 tilt/accelerometer-bias residual alone puts it 10 m off in 20 s.
 """
 
 from __future__ import annotations
@@ -21,6 +24,10 @@ from autopilot.param_def import ParamDef
 _I = "INT32"
 _R = "REAL32"
 _INF = math.inf
+_AIRFRAME_MCOEF = 0.25 / 0.468
+"""EKF2_MCOEF of this vehicle, 1/s: the model's linear drag A_x / m (Luukkonen Eq. 21, 0.25 kg/s over
+0.468 kg; quadcore.model.params.VehicleParams). PX4's default (0.15) is a generic airframe's; PX4's
+airframe files set it per vehicle, as this default does (a plant with other drag needs its own value)."""
 
 # (name, default, ptype, min, max, unit, description), in PX4's units.
 EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
@@ -54,6 +61,10 @@ EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
     ("EKF2_NOAID_TOUT", 5000000, _I, 500000, 10000000, "us",
      "Maximum inertial dead-reckoning time before the horizontal position is invalid"),
     ("EKF2_NOAID_NOISE", 10.0, _R, 0.5, 50.0, "m", "Measurement noise for non-aiding (constant) position"),
+    ("EKF2_DRAG_CTRL", 1, _I, 0, 1, "", "Multirotor drag fusion (wind estimation; bounds velocity without GNSS)"),
+    ("EKF2_MCOEF", round(_AIRFRAME_MCOEF, 3), _R, 0.0, 1.0, "1/s", "Propeller momentum drag coefficient for multi-rotor wind estimation"),
+    ("EKF2_DRAG_NOISE", 0.1, _R, 0.01, 10.0, "(m/s^2)^2", "Specific drag force observation noise variance"),
+    ("EKF2_WIND_NSD", 0.05, _R, 0.0, 1.0, "m/s^2/sqrt(Hz)", "Process noise spectral density for wind velocity prediction"),
 )
 
 _BY_NAME = {s[0]: s for s in EKF2_PARAM_SPECS}
@@ -127,6 +138,14 @@ class EkfParams:
     """Dead-reckoning limit, s: beyond it the horizontal position is invalid."""
     noaid_noise_m: float = _default("EKF2_NOAID_NOISE")
     """Noise of the constant-position fusion that bounds an unaided filter, m."""
+    drag_ctrl: int = int(_default("EKF2_DRAG_CTRL"))
+    """1: fuse the body x/y specific force as rotor momentum drag (estimates the wind; bounds the velocity)."""
+    mcoef: float = _default("EKF2_MCOEF")
+    """Momentum drag coefficient, 1/s: drag specific force per m/s of air velocity along body x and y."""
+    drag_noise: float = _default("EKF2_DRAG_NOISE")
+    """Variance of the drag specific force averaged over 0.1 s, (m/s^2)^2 (PX4's meaning: a variance)."""
+    wind_nsd: float = _default("EKF2_WIND_NSD")
+    """Wind random walk, m/s^2/sqrt(Hz)."""
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -158,6 +177,8 @@ class EkfParams:
             acc_b_noise=g("EKF2_ACC_B_NOISE"), gyr_b_noise=g("EKF2_GYR_B_NOISE"), abias_init=g("EKF2_ABIAS_INIT"),
             gbias_init=g("EKF2_GBIAS_INIT"), angerr_init=g("EKF2_ANGERR_INIT"),
             noaid_tout_s=g("EKF2_NOAID_TOUT") * 1e-6, noaid_noise_m=g("EKF2_NOAID_NOISE"),
+            drag_ctrl=int(g("EKF2_DRAG_CTRL")), mcoef=g("EKF2_MCOEF"), drag_noise=g("EKF2_DRAG_NOISE"),
+            wind_nsd=g("EKF2_WIND_NSD"),
         )  # fmt: skip
 
     def as_array(self) -> np.ndarray:
@@ -168,4 +189,5 @@ class EkfParams:
             self.req_nsats, self.req_gps_health_s, self.baro_noise_m, self.baro_gate, self.head_noise_rad,
             self.hdg_gate, self.acc_noise, self.gyr_noise, self.acc_b_noise, self.gyr_b_noise,
             self.abias_init, self.gbias_init, self.angerr_init, self.noaid_tout_s, self.noaid_noise_m,
+            self.drag_ctrl, self.mcoef, self.drag_noise, self.wind_nsd,
         ], dtype=np.float64)  # fmt: skip

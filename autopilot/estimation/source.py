@@ -23,10 +23,19 @@ from pymavlink.dialects.v20 import common as M
 from autopilot.estimation.ekf import Ekf, EstimatorStatus
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
-from autopilot.estimation.sensor_health import SensorHealth
+from autopilot.estimation.sensor_health import ACCEL, BARO, GYRO, MAG, SensorHealth
 from autopilot.param_def import INT32, ParamDef
 from quadcore.frames import GeoOrigin
-from quadcore.wire.sim_layout import TRUTH_Q
+from quadcore.wire.sim_layout import (
+    FIELD_ACC,
+    FIELD_GYRO,
+    FIELD_MAG,
+    FIELD_PALT,
+    FIELD_PRESS,
+    FIELD_TEMP,
+    SENSOR_FIELDS,
+    TRUTH_Q,
+)
 
 SOURCE_EKF = 3
 """AHRS_EKF_TYPE of the estimator (ArduPilot's number for EKF3)."""
@@ -39,6 +48,29 @@ SOURCE_PARAMS = (
              "AHRS"),
 )  # fmt: skip
 """The source's parameter (ArduPilot's name and numbers; any value other than 10 means the EKF)."""
+
+_UNIT_FIELDS = ((GYRO.bit, FIELD_GYRO), (ACCEL.bit, FIELD_ACC), (MAG.bit, FIELD_MAG),
+                (BARO.bit, FIELD_PRESS | FIELD_PALT | FIELD_TEMP))  # fmt: skip
+"""SYS_STATUS health bit of each inertial / air-data unit and the HIL_SENSOR fields it delivers."""
+_UNITS_MASK = GYRO.bit | ACCEL.bit | MAG.bit | BARO.bit
+
+
+def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
+    """The sensor vector with the fields_updated bits of every unit SensorHealth calls unhealthy cleared.
+
+    The filter then treats such a unit as switched off (it holds the last good IMU sample for a
+    moment, then re-aligns; it skips the magnetometer and barometer), instead of integrating the
+    values of a unit that sends garbage as fresh. The input is returned as it is when all are healthy.
+    """
+    if health_bits & _UNITS_MASK == _UNITS_MASK:
+        return sensors
+    fields = int(sensors[SENSOR_FIELDS])
+    for bit, unit_fields in _UNIT_FIELDS:
+        if not health_bits & bit:
+            fields &= ~unit_fields
+    out = sensors.copy()
+    out[SENSOR_FIELDS] = float(fields)
+    return out
 
 
 class EstimateSource:
@@ -84,8 +116,9 @@ class EstimateSource:
         if frame.gps is not None:
             self.gps = frame.gps
             self.gps_t_us = t_us
-        self.health.update(t_us, frame.sensors, frame.gps)
-        est = self.ekf.step(t_us, frame.sensors, frame.gps)
+        bits = self.health.update(t_us, frame.sensors, frame.gps)
+        # The filter sees only what the health monitor trusts (the raw vector stays for telemetry).
+        est = self.ekf.step(t_us, mask_unhealthy(frame.sensors, bits), frame.gps)
         if self.source == SOURCE_TRUTH:
             self.quaternion = np.asarray(frame.truth[TRUTH_Q:TRUTH_Q + 4], dtype=float)
             return self._truth_estimate(frame, self.g)

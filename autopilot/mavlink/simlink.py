@@ -2,9 +2,9 @@
 
 One UDP socket, connected to the SITL at 127.0.0.1:(4560 + N), so only the SITL's datagrams
 reach it. Per control period the SITL sends one datagram (HIL_SENSOR, HIL_STATE_QUATERNION,
-ATTITUDE, LOCAL_POSITION_NED, and HIL_GPS when its receiver has a fix to give); ``read`` decodes
-the newest one into a ``SimFrame`` (sensors, GPS, truth; ``quadcore.wire.simlink``, the one codec
-of both ends) and ``answer`` sends the HIL_ACTUATOR_CONTROLS that lets the SITL advance (lockstep).
+ATTITUDE, LOCAL_POSITION_NED, HIL_GPS when its receiver has a fix to give, BATTERY_STATUS when its
+power module reports, at 10 Hz); ``read`` decodes the newest one into a ``SimFrame`` (sensors, GPS,
+truth, battery; ``quadcore.wire.simlink``, the one codec of both ends) and ``answer`` sends the HIL_ACTUATOR_CONTROLS that lets the SITL advance (lockstep).
 ``truth_estimate`` turns a frame's truth into the model-frame ``Estimate`` the flight code flies
 on when it flies on truth.
 

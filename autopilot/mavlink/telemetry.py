@@ -31,12 +31,14 @@ is; the controllers' bits need the simulator link; PREARM_CHECK ("ready to arm")
 when the pre-arm checks pass (home known, every sensor healthy, the estimate converged). So
 MAVSDK's health checks pass when the vehicle can fly, not before, and a failed sensor shows.
 
-Battery (a model for displays, not physics): a 4-cell LiPo. Remaining charge falls linearly with
-armed flight time, 100 % -> 0 % over ``BatteryModel.drain_time`` (600 s of simulated time), but
-never below ``min_remaining`` (50 %), like PX4 SITL's simulated battery, so long test flights never
-trigger a low-battery failsafe in a ground station; it is full again when disarmed. Cell voltage is
-linear in charge between 3.5 V (0 %) and 4.2 V (100 %). Current is 0.5 A of avionics plus 10 A at
-hover thrust, proportional to the total thrust (sum of w^2).
+Battery: the simulator's pack (``sitl.battery``), reported over the simulator link at 10 Hz and
+read through the battery monitor (``autopilot.safety.battery_monitor``): BATTERY_STATUS carries its
+per-cell voltages, current, consumed charge and energy, temperature and remaining charge, plus the
+failsafe's charge_state (OK, LOW, CRITICAL, EMERGENCY at BAT_LOW_THR / BAT_CRIT_THR /
+BAT_EMERGEN_THR) and time_remaining (PX4's estimate: remaining charge over the average current;
+0 while unknown); SYS_STATUS its voltage, current and remaining charge, and a battery health bit
+that clears at the critical level (PX4's battery check). Before the first report the fields say
+"unknown" as common.xml has them (UINT16_MAX mV, -1 cA, -1 %) and BATTERY_STATUS is not sent.
 """
 
 from __future__ import annotations
@@ -51,10 +53,13 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.estimation.sensor_health import ALL_BITS as _SENSOR_BITS
+from autopilot.events import ArmedChanged, Event, ItemReached, LandedChanged, MissionCurrentChanged, ModeChanged, StatusText
 from autopilot.flight import FlightMode
 from autopilot.mavlink.commands import statustext
 from autopilot.mavlink.mission_protocol import MissionCurrentMessage
 from autopilot.mavlink.modes import Profile, encode
+from autopilot.safety.battery_failsafe import BatteryLevel
+from autopilot.safety.battery_monitor import BatteryMonitor
 from quadcore.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
 from quadcore.wire.sim_layout import (
     GPS_ALT, GPS_COG, GPS_EPH, GPS_EPV, GPS_FIX, GPS_LAT, GPS_LON, GPS_SATS, GPS_SPEED, SENSOR_ACC, SENSOR_FIELDS,
@@ -111,8 +116,8 @@ _GPS = M.MAV_SYS_STATUS_SENSOR_GPS
 _PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
 _AHRS = M.MAV_SYS_STATUS_AHRS
 _XY = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-_ALWAYS_HEALTHY = M.MAV_SYS_STATUS_SENSOR_BATTERY
-_NEEDS_SIM = SENSORS_PRESENT & ~(_SENSOR_BITS | _AHRS | _XY | _PREARM | _ALWAYS_HEALTHY)
+_BATTERY = M.MAV_SYS_STATUS_SENSOR_BATTERY  # healthy below the critical level (_battery_health)
+_NEEDS_SIM = SENSORS_PRESENT & ~(_SENSOR_BITS | _AHRS | _XY | _PREARM | _BATTERY)
 _NO_FENCE_BREACH = M.MAV_SYS_STATUS_GEOFENCE
 """Health only (no fence is present or enabled): MAVProxy's fence module reads a clear health bit as a breach."""
 
@@ -183,36 +188,6 @@ class ProtocolVersionMessage(M.MAVLink_message):
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 
-@dataclass(frozen=True)
-class BatteryModel:
-    """The display battery (see the module docstring)."""
-
-    cells: int = 4
-    """Cells in series."""
-    cell_full: float = 4.2
-    """Cell voltage at 100 %, V."""
-    cell_empty: float = 3.5
-    """Cell voltage at 0 %, V."""
-    drain_time: float = 600.0
-    """Armed flight time that would take the charge from 100 % to 0 %, s (simulated)."""
-    min_remaining: float = 0.5
-    """The charge never falls below this fraction."""
-    capacity_mah: float = 5000.0
-    """Capacity, mAh (for consumed charge only)."""
-    idle_current: float = 0.5
-    """Current of the electronics, A."""
-    hover_current: float = 10.0
-    """Current added at hover thrust, A (scales with total thrust)."""
-
-    def remaining(self, armed_time: float) -> float:
-        """Charge fraction after ``armed_time`` s of armed flight."""
-        return max(self.min_remaining, 1.0 - armed_time / self.drain_time)
-
-    def cell_voltage(self, remaining: float) -> float:
-        """Cell voltage, V, at a charge fraction."""
-        return self.cell_empty + (self.cell_full - self.cell_empty) * remaining
-
-
 @dataclass
 class _Stream:
     msg_id: int
@@ -236,7 +211,7 @@ class Telemetry:
         sim_healthy: Callable[[], bool] = lambda: True,
         mission: Callable[[], Any] = lambda: None,
         nav: NavView | None = None,
-        battery: BatteryModel | None = None,
+        battery: BatteryMonitor | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """``flight`` is the FlightController (its state is read, never changed); ``broadcast(msg)``
@@ -255,7 +230,7 @@ class Telemetry:
         self._sim_healthy = sim_healthy
         self._mission = mission
         self.nav = nav
-        self.battery = battery or BatteryModel()
+        self.battery = battery if battery is not None else BatteryMonitor()
         self._clock = clock
         builders: dict[int, Callable[[], Any]] = {
             _ID["HEARTBEAT"]: self.heartbeat,
@@ -282,10 +257,6 @@ class Telemetry:
         self.t_us = -1
         """Simulated time of the last tick, us (-1 before the first)."""
         self._w: np.ndarray | None = None
-        self._armed_time = 0.0
-        self._consumed_mah = 0.0
-        self._uncharged = 0.0
-        self._battery_t: float | None = None
         self._home_sent = None
         self._geo_cache: tuple[int, tuple[float, float, float]] | None = None
         self._geo: LocalGeodetic | None = None
@@ -302,11 +273,10 @@ class Telemetry:
     def tick(self, t_us: int, w: np.ndarray | None = None) -> None:
         """Called after every control step: events, on-change messages and the streams due at ``t_us``.
 
-        ``w``: the rotor commands just sent (rad/s), for the battery current and VFR_HUD throttle.
+        ``w``: the rotor commands just sent (rad/s), for VFR_HUD's throttle.
         """
         if t_us < self.t_us:  # the simulator restarted: its clock starts again
             self._restart()
-        self._update_battery(t_us * 1e-6)
         self.t_us = t_us
         self._w = w
         self._last_tick_wall = self._clock()
@@ -346,7 +316,6 @@ class Telemetry:
         for s in self._streams.values():
             s.next_due = 0
         self._next_due = 0
-        self._battery_t = None
         self._geo_cache = None
 
     def _reschedule(self) -> None:
@@ -361,23 +330,19 @@ class Telemetry:
         self.sent += 1
         self._broadcast(msg)
 
-    def _on_events(self, events: list) -> None:
-        flight = self.flight
+    def _on_events(self, events: list[Event]) -> None:
         for ev in events:
-            kind = ev.kind
-            if kind == "item_reached":
+            if isinstance(ev, ItemReached):
                 self._emit(M.MAVLink_mission_item_reached_message(max(ev.seq, 0)))
-            elif kind == "statustext":
+            elif isinstance(ev, StatusText):
                 self.statustext(ev.text, ev.severity)
-            elif kind in ("mode", "armed"):
+            elif isinstance(ev, (ModeChanged, ArmedChanged)):
                 self._emit(self.heartbeat())
-                if kind == "mode":
+                if isinstance(ev, ModeChanged):
                     self._emit(self.mission_current())
-                if kind == "armed" and not flight.armed:
-                    self._armed_time = self._uncharged = self._consumed_mah = 0.0  # full again, as PX4 SITL
-            elif kind == "landed":
+            elif isinstance(ev, LandedChanged):
                 self._emit(self.extended_sys_state())
-            elif kind == "mission_current":
+            elif isinstance(ev, MissionCurrentChanged):
                 self._emit(self.mission_current())
 
     def mission_changed(self) -> None:
@@ -462,29 +427,34 @@ class Telemetry:
 
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
-        health = _ALWAYS_HEALTHY | _NO_FENCE_BREACH
+        health = _NO_FENCE_BREACH | self._battery_health()
         if not self._sim_healthy():
             return health
         health |= _NEEDS_SIM
         nav = self.nav
         if nav is None:  # no sensors to judge: healthy while states flow, GPS once home is known
             health |= (_SENSOR_BITS & ~_GPS) | _AHRS | _XY
-            return health | (_GPS | _PREARM if self.flight.home is not None else 0)
+            ready = self.flight.home is not None and not self.battery.arming_refusal()
+            return health | (_GPS if self.flight.home is not None else 0) | (_PREARM if ready else 0)
         health |= nav.health.bits
         status = nav.status
         if nav.flies_on_truth or status.attitude_valid:
             health |= _AHRS
         if nav.position_valid:
             health |= _XY
-        if self.flight.home is not None and not nav.prearm_failure():
+        if self.flight.home is not None and not nav.prearm_failure() and not self.battery.arming_refusal():
             health |= _PREARM
         return health
 
     def sys_status(self) -> Any:
-        volts, amps, remaining = self._battery_now()
+        r = self.battery.reading
+        if r is None:  # common.xml's "unknown" values until the simulator's first report
+            mv, ca, pct = UINT16_MAX, -1, -1
+        else:
+            mv, ca, pct = min(int(round(r.voltage_v * 1000)), UINT16_MAX - 1), _centi_amps(r.current_a), _percent(r.remaining)
         return M.MAVLink_sys_status_message(
             SENSORS_PRESENT, SENSORS_PRESENT, self.health_bits(), min(int(self.load_permille), 1000),
-            int(round(volts * 1000)), int(round(amps * 100)), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0,
+            mv, ca, pct, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 
     def system_time(self) -> Any:
@@ -636,13 +606,23 @@ class Telemetry:
         )  # fmt: skip
 
     def battery_status(self) -> Any:
-        volts, amps, remaining = self._battery_now()
-        b = self.battery
-        cell_mv = int(round(volts / b.cells * 1000))
-        voltages = [cell_mv] * b.cells + [UINT16_MAX] * (10 - b.cells)
+        """The simulator's latest report with the failsafe's charge_state and time_remaining; None before one."""
+        mon = self.battery
+        r = mon.reading
+        if r is None:
+            return None
+        cells = max(1, min(int(r.cells), 14))
+        cell_mv = min(int(round(r.voltage_v / cells * 1000)), UINT16_MAX - 1)
+        voltages = [cell_mv if i < cells else UINT16_MAX for i in range(10)]
+        voltages_ext = [cell_mv if 10 + i < cells else 0 for i in range(4)]
+        temp = int(round(r.temperature_c * 100)) if math.isfinite(r.temperature_c) else INT16_MAX
+        left = mon.time_remaining_s()
+        decision = mon.decision
+        charge = decision.level.charge_state if decision is not None else M.MAV_BATTERY_CHARGE_STATE_UNDEFINED
         return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages, int(round(amps * 100)),
-            int(round(self._consumed_mah)), -1, int(round(remaining * 100)), 0, M.MAV_BATTERY_CHARGE_STATE_OK,
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, max(-32767, min(temp, INT16_MAX)), voltages,
+            _centi_amps(r.current_a), int(round(r.consumed_mah)), int(round(r.energy_j / 100.0)),
+            _percent(r.remaining), 0 if left is None else min(int(round(left)), 2**31 - 1), charge, voltages_ext,
         )  # fmt: skip
 
     def autopilot_version(self) -> Any:
@@ -663,30 +643,13 @@ class Telemetry:
 
     # ------------------------------------------------------------------ battery
 
-    def _update_battery(self, t: float) -> None:
-        last = self._battery_t
-        self._battery_t = t
-        if last is not None and t > last and self.flight.armed:
-            self._armed_time += t - last
-            self._uncharged += t - last  # consumed charge is integrated when it is reported
-
-    def _integrate_charge(self) -> None:
-        self._consumed_mah += self._current() * self._uncharged / 3.6  # A s -> mAh
-        self._uncharged = 0.0
-
-    def _current(self) -> float:
-        b = self.battery
-        w = self._w
-        if w is None or not self.flight.armed:
-            return b.idle_current
-        hover = self.flight.settings.vehicle.hover_speed
-        return b.idle_current + b.hover_current * float(np.dot(w, w)) / (4.0 * hover * hover)
-
-    def _battery_now(self) -> tuple[float, float, float]:
-        self._integrate_charge()
-        b = self.battery
-        remaining = b.remaining(self._armed_time)
-        return b.cells * b.cell_voltage(remaining), self._current(), remaining
+    def _battery_health(self) -> int:
+        """SYS_STATUS battery health: set while a report is in and the level is below critical (PX4's
+        battery check fails at critical and worse)."""
+        mon = self.battery
+        if mon.reading is None or mon.level >= BatteryLevel.CRITICAL:
+            return 0
+        return M.MAV_SYS_STATUS_SENSOR_BATTERY
 
 
 _WGS84_A = 6378137.0
@@ -732,6 +695,16 @@ class LocalGeodetic:
         s_lat, c_lat = math.sin(lat), math.cos(lat)
         alt = p * c_lat + z * s_lat - _WGS84_A * math.sqrt(1.0 - _WGS84_E2 * s_lat * s_lat)
         return math.degrees(lat), math.degrees(math.atan2(y, x)), alt
+
+
+def _percent(remaining: float) -> int:
+    """battery_remaining, %: rounded up, as PX4 fills it (ceilf: 0 % only when empty); -1 unknown."""
+    return max(0, min(100, math.ceil(remaining * 100.0 - 1e-9))) if math.isfinite(remaining) else -1
+
+
+def _centi_amps(amps: float) -> int:
+    """current_battery, cA (-1: not measured)."""
+    return max(-1, min(int(round(amps * 100)), INT16_MAX)) if math.isfinite(amps) else -1
 
 
 def _dop(sigma_m: float) -> int:

@@ -83,3 +83,20 @@ GPS_COG = 10
 GPS_SPEED = 11
 """Ground speed, m/s."""
 GPS_SIZE = 12
+
+# ---------------------------------------------------------------- battery (BATTERY_STATUS, at its own rate)
+BATT_VOLTAGE = 0
+"""Terminal voltage of the pack under the load, V (the per-cell voltages summed)."""
+BATT_CURRENT = 1
+"""Current drawn from the pack, A (>= 0)."""
+BATT_CONSUMED = 2
+"""Charge drawn since the pack was full, mAh."""
+BATT_REMAINING = 3
+"""Remaining fraction of the capacity, 0..1 (1 for an unlimited pack)."""
+BATT_TEMP = 4
+"""Pack temperature, degC."""
+BATT_CELLS = 5
+"""Cells in series (1..14): how many per-cell voltages BATTERY_STATUS carries."""
+BATT_ENERGY = 6
+"""Energy delivered at the terminals since full, J."""
+BATT_SIZE = 7

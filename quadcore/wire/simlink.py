@@ -8,7 +8,21 @@ The SITL's datagram of every control period carries PX4's simulator message set:
   in cm/s, specific force in mG);
 - ATTITUDE and LOCAL_POSITION_NED: the same truth as floats, for viewers, tests and the
   autopilot's fly-on-truth mode;
-- HIL_GPS, in the periods in which the simulated receiver outputs a fix (the GPS vector).
+- HIL_GPS, in the periods in which the simulated receiver outputs a fix (the GPS vector);
+- BATTERY_STATUS, in the periods in which the simulated power module reports (10 Hz; the BATT
+  vector), after HIL_GPS when both come.
+
+BATTERY_STATUS on this link is MAVLink's message in MAVLink's units (per-cell voltages in mV,
+current in cA, energy in hJ, temperature in cdegC, battery_remaining in %), except two fields
+that carry what the autopilot's failsafe compares exactly, at a resolution the spec's units do
+not give (1 % of a 0.25 Ah pack is 2.5 mAh, under a second of hover):
+
+- ``current_consumed``: the charge drawn in **uAh** (MAVLink: mAh);
+- ``time_remaining``: the **remaining fraction x 1e9** (MAVLink: seconds; the simulator makes no
+  flight-time estimate, the autopilot does and fills the field in its own BATTERY_STATUS).
+
+``charge_state`` is UNDEFINED: the thresholds are the autopilot's. The cell count is the number of
+valid per-cell voltages (``voltages``, then ``voltages_ext`` for cells 11-14).
 
 At 1 Hz HEARTBEAT + GPS_GLOBAL_ORIGIN follow in a datagram of their own, and PARAM_VALUE and
 COMMAND_ACK (the answer to a relayed MAV_CMD_INJECT_FAILURE) when there is something to say.
@@ -62,6 +76,7 @@ _HSQ = mavlink.MAVLink_hil_state_quaternion_message
 _ATT = mavlink.MAVLink_attitude_message
 _LPOS = mavlink.MAVLink_local_position_ned_message
 _GPS = mavlink.MAVLink_hil_gps_message
+_BATT = mavlink.MAVLink_battery_status_message
 # The compiled framer and parser write and read these wire layouts (pymavlink's struct formats and
 # ordered_fieldnames) at hand-written offsets: refuse to load if pymavlink's definitions move.
 _WIRE = {
@@ -75,6 +90,9 @@ _WIRE = {
     _LPOS: ("<Iffffff", ["time_boot_ms", "x", "y", "z", "vx", "vy", "vz"]),
     _GPS: ("<QiiiHHHhhhHBBBH", ["time_usec", "lat", "lon", "alt", "eph", "epv", "vel", "vn", "ve", "vd", "cog",
                                 "fix_type", "satellites_visible", "id", "yaw"]),
+    _BATT: ("<iih10HhBBBbiB4HBI", ["current_consumed", "energy_consumed", "temperature", "voltages", "current_battery",
+                                   "id", "battery_function", "type", "battery_remaining", "time_remaining",
+                                   "charge_state", "voltages_ext", "mode", "fault_bitmask"]),
 }  # fmt: skip
 for _cls, (_fmt, _names) in _WIRE.items():
     if (_cls.unpacker.format, list(_cls.ordered_fieldnames)) != (_fmt, _names):
@@ -86,8 +104,16 @@ _HSQ_ID, _HSQ_CRC, _HSQ_SIZE = _HSQ.id, _HSQ.crc_extra, _HSQ.unpacker.size  # 11
 _ATT_ID, _ATT_CRC, _ATT_SIZE = _ATT.id, _ATT.crc_extra, _ATT.unpacker.size  # 30, 28
 _LPOS_ID, _LPOS_CRC, _LPOS_SIZE = _LPOS.id, _LPOS.crc_extra, _LPOS.unpacker.size  # 32, 28
 _GPS_ID, _GPS_CRC, _GPS_SIZE = _GPS.id, _GPS.crc_extra, _GPS.unpacker.size  # 113, 39
-PERIOD_MAX_LEN = 5 * 12 + _SENS_SIZE + _HSQ_SIZE + _ATT_SIZE + _LPOS_SIZE + _GPS_SIZE
-"""Longest per-period datagram: five frames, untruncated (284 bytes)."""
+_BATT_ID, _BATT_CRC, _BATT_SIZE = _BATT.id, _BATT.crc_extra, _BATT.unpacker.size  # 147, 54
+PERIOD_MAX_LEN = 6 * 12 + _SENS_SIZE + _HSQ_SIZE + _ATT_SIZE + _LPOS_SIZE + _GPS_SIZE + _BATT_SIZE
+"""Longest per-period datagram: six frames, untruncated (350 bytes)."""
+BATT_CELLS_MAX = 14
+"""Per-cell voltages BATTERY_STATUS can carry (10 in ``voltages``, 4 in ``voltages_ext``)."""
+BATT_REMAINING_SCALE = 1e9
+"""Units of the remaining fraction in the simulator link's BATTERY_STATUS.time_remaining."""
+_BATT_FUNCTION_ALL = mavlink.MAV_BATTERY_FUNCTION_ALL
+_BATT_TYPE_LIPO = mavlink.MAV_BATTERY_TYPE_LIPO
+_BATT_CHARGE_UNDEFINED = mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED
 _FLT_MAX = float(np.finfo(np.float32).max)
 
 # ---------------------------------------------------------------- the values of one period
@@ -106,6 +132,8 @@ class SimFrame(NamedTuple):
     """TRUTH vector: ATTITUDE and LOCAL_POSITION_NED floats, HIL_STATE_QUATERNION's quaternion and
     specific force (mG resolution); TRUTH_ACC = R(roll, pitch, yaw) TRUTH_SF + (0, 0, g) with the
     decoder's g."""
+    battery: np.ndarray | None = None
+    """BATT vector when a BATTERY_STATUS came in this period's datagram (10 Hz), else None."""
 
 
 # ---------------------------------------------------------------- compiled byte helpers (little-endian)
@@ -250,7 +278,7 @@ def _geodetic(geo, n, e, d):
 
 
 @njit(cache=True, error_model="numpy")
-def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, gps, has_gps, geo):
+def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, gps, has_gps, batt, has_batt, geo):
     """The per-period frames into out (sequence numbers seq, seq + 1, ...); returns (length, frames).
 
     Floats are rounded to float32 (non-finite ones pass as they are); integers are rounded half up
@@ -299,8 +327,18 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
         _put_f32(p, 4 + 4 * i, truth[L.TRUTH_POS + i], cell, cf)
         _put_f32(p, 16 + 4 * i, truth[L.TRUTH_VEL + i], cell, cf)
     at = _put_frame(out, at, p, _LPOS_SIZE, (seq + 3) & 0xFF, sysid, compid, _LPOS_ID, _LPOS_CRC)
-    if not has_gps:
-        return at, 4
+    frames = 4
+    if has_gps:
+        at = _frame_gps(out, at, p, (seq + frames) & 0xFF, sysid, compid, time_usec, gps)
+        frames += 1
+    if has_batt:
+        at = _frame_battery(out, at, p, (seq + frames) & 0xFF, sysid, compid, batt)
+        frames += 1
+    return at, frames
+
+
+@njit(cache=True, error_model="numpy")
+def _frame_gps(out, at, p, seq, sysid, compid, time_usec, gps):
     # HIL_GPS "<QiiiHHHhhhHBBBH": time_usec, lat, lon (1e7 deg), alt (mm), eph, epv (cm), vel (cm/s),
     # vn, ve, vd (cm/s), cog (cdeg), fix_type, satellites_visible, id, yaw (0: not available).
     p[:] = 0
@@ -316,8 +354,34 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
     _put_u16(p, 32, _to_int(gps[L.GPS_COG] * 100.0, 0, 35999, UINT16_UNKNOWN))
     p[34] = _to_int(gps[L.GPS_FIX], 0, 255, 0)
     p[35] = _to_int(gps[L.GPS_SATS], 0, 254, 255)  # 255: unknown
-    at = _put_frame(out, at, p, _GPS_SIZE, (seq + 4) & 0xFF, sysid, compid, _GPS_ID, _GPS_CRC)
-    return at, 5
+    return _put_frame(out, at, p, _GPS_SIZE, seq, sysid, compid, _GPS_ID, _GPS_CRC)
+
+
+@njit(cache=True, error_model="numpy")
+def _frame_battery(out, at, p, seq, sysid, compid, batt):
+    """BATTERY_STATUS of the BATT vector at out[at:] (the link's units: module docstring); returns the end."""
+    # "<iih10HhBBBbiB4HBI": current_consumed (uAh here), energy_consumed (hJ), temperature (cdegC),
+    # voltages (mV a cell, UINT16_MAX unused), current_battery (cA), id, battery_function, type,
+    # battery_remaining (%), time_remaining (remaining fraction x 1e9 here), charge_state,
+    # voltages_ext (cells 11-14, 0 unused), mode, fault_bitmask.
+    p[:] = 0
+    _put_u32(p, 0, _to_int(batt[L.BATT_CONSUMED] * 1000.0, -2147483648, 2147483647, 0))
+    _put_u32(p, 4, _to_int(batt[L.BATT_ENERGY] / 100.0, -2147483648, 2147483647, 0))
+    _put_u16(p, 8, _to_int(batt[L.BATT_TEMP] * 100.0, -32767, 32767, 32767))  # INT16_MAX: unknown
+    cells = _to_int(batt[L.BATT_CELLS], 1, BATT_CELLS_MAX, 1)
+    cell_mv = _to_int(batt[L.BATT_VOLTAGE] / cells * 1000.0, 0, 65534, 0)
+    for i in range(10):
+        _put_u16(p, 10 + 2 * i, cell_mv if i < cells else UINT16_UNKNOWN)
+    for i in range(4):
+        _put_u16(p, 41 + 2 * i, cell_mv if 10 + i < cells else 0)
+    _put_u16(p, 30, _to_int(batt[L.BATT_CURRENT] * 100.0, -1, 32767, -1))  # -1: unknown
+    p[32] = 0  # id
+    p[33] = _BATT_FUNCTION_ALL
+    p[34] = _BATT_TYPE_LIPO
+    p[35] = _to_int(batt[L.BATT_REMAINING] * 100.0, 0, 100, 255) & 0xFF  # int8; -1 (0xFF): unknown
+    _put_u32(p, 36, _to_int(batt[L.BATT_REMAINING] * BATT_REMAINING_SCALE, 0, 1000000000, 0))
+    p[40] = _BATT_CHARGE_UNDEFINED
+    return _put_frame(out, at, p, _BATT_SIZE, seq, sysid, compid, _BATT_ID, _BATT_CRC)
 
 
 class LinkEncoder:
@@ -338,17 +402,21 @@ class LinkEncoder:
         self._payload = np.zeros(72, np.uint8)  # the largest payload (65 bytes), staged here
         self._cell = np.zeros(1, np.uint32)  # a float32's bits on their way to the payload
         self._no_gps = np.zeros(L.GPS_SIZE)
+        self._no_batt = np.zeros(L.BATT_SIZE)
 
     def _next(self) -> int:
         s = self.seq
         self.seq = (s + 1) & 0xFF
         return s
 
-    def period(self, time_usec: int, truth: np.ndarray, sensors: np.ndarray, gps: np.ndarray | None = None) -> bytes:
-        """The per-period datagram: HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED[, HIL_GPS].
+    def period(self, time_usec: int, truth: np.ndarray, sensors: np.ndarray, gps: np.ndarray | None = None,
+               battery: np.ndarray | None = None) -> bytes:
+        """The per-period datagram: HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED[, HIL_GPS]
+        [, BATTERY_STATUS].
 
-        truth, sensors and gps are float64 arrays in the TRUTH, SENSOR and GPS layouts
-        (quadcore.wire.sim_layout); gps None = no receiver output this period (no HIL_GPS).
+        truth, sensors, gps and battery are float64 arrays in the TRUTH, SENSOR, GPS and BATT layouts
+        (quadcore.wire.sim_layout); gps None = no receiver output this period (no HIL_GPS), battery
+        None = no power-module report this period (no BATTERY_STATUS).
         """
         if time_usec < 0:
             raise ValueError(f"time_usec must be >= 0, got {time_usec}")
@@ -358,9 +426,12 @@ class LinkEncoder:
         has_gps = gps is not None
         if has_gps and gps.shape != (L.GPS_SIZE,):
             raise ValueError(f"gps must have {L.GPS_SIZE} values, got {gps.shape}")
+        has_batt = battery is not None
+        if has_batt and battery.shape != (L.BATT_SIZE,):
+            raise ValueError(f"battery must have {L.BATT_SIZE} values, got {battery.shape}")
         n, frames = _frame_period(self._out, self._payload, self._cell, self.seq, self.system_id,
                                   self.component_id, time_usec, truth, sensors, gps if has_gps else self._no_gps,
-                                  has_gps, self._geo)  # fmt: skip
+                                  has_gps, battery if has_batt else self._no_batt, has_batt, self._geo)  # fmt: skip
         self.seq = (self.seq + frames) & 0xFF
         return self._out[:n].tobytes()
 
@@ -564,6 +635,8 @@ def _check_frame(buf, at, n):
         extra = _LPOS_CRC
     elif msgid == _GPS_ID:
         extra = _GPS_CRC
+    elif msgid == _BATT_ID:
+        extra = _BATT_CRC
     else:
         return -2, msgid, plen
     crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
@@ -630,13 +703,39 @@ def _decode_fields(ps, ph, pa, pl, pg, has_gps, g, sensors, truth, gps, cell):
 
 
 @njit(cache=True, error_model="numpy")
-def _decode_period(buf, g, sensors, truth, gps, p, cell):
-    """(True, time_usec, has_gps) if buf is exactly this codec's per-period datagram, filling the vectors.
+def _decode_battery(pb, batt):
+    """The BATT vector of a BATTERY_STATUS payload in the link's units (module docstring)."""
+    cells = 0
+    cell_mv = 0
+    for i in range(10):
+        v = _get_u16(pb, 10 + 2 * i)
+        if v != UINT16_UNKNOWN:
+            cells += 1
+            cell_mv += v
+    for i in range(4):
+        v = _get_u16(pb, 41 + 2 * i)
+        if v != 0 and v != UINT16_UNKNOWN:
+            cells += 1
+            cell_mv += v
+    batt[L.BATT_VOLTAGE] = cell_mv * 1e-3
+    batt[L.BATT_CELLS] = np.float64(cells)
+    cur = _get_i16(pb, 30)
+    batt[L.BATT_CURRENT] = math.nan if cur == -1 else cur * 0.01
+    batt[L.BATT_CONSUMED] = np.float64(_get_i32(pb, 0)) * 1e-3
+    batt[L.BATT_ENERGY] = np.float64(_get_i32(pb, 4)) * 100.0
+    temp = _get_i16(pb, 8)
+    batt[L.BATT_TEMP] = math.nan if temp == 32767 else temp * 0.01
+    batt[L.BATT_REMAINING] = np.float64(_get_i32(pb, 36)) / BATT_REMAINING_SCALE
 
-    That is HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED and optionally HIL_GPS,
-    in that order, each unsigned with a good CRC, and nothing else. Otherwise (False, 0, False)
-    and the caller walks the datagram frame by frame (which counts what is malformed).
-    p (uint8[5, 72]) and cell (uint32[1]) are scratch space for the payloads.
+
+@njit(cache=True, error_model="numpy")
+def _decode_period(buf, g, sensors, truth, gps, batt, p, cell):
+    """(True, time_usec, has_gps, has_batt) if buf is exactly this codec's per-period datagram, filling the vectors.
+
+    That is HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, optionally HIL_GPS and
+    optionally BATTERY_STATUS, in that order, each unsigned with a good CRC, and nothing else.
+    Otherwise (False, 0, False, False) and the caller walks the datagram frame by frame (which
+    counts what is malformed). p (uint8[6, 72]) and cell (uint32[1]) are scratch space for the payloads.
     """
     n = buf.size
     ids = (_SENS_ID, _HSQ_ID, _ATT_ID, _LPOS_ID)
@@ -645,22 +744,36 @@ def _decode_period(buf, g, sensors, truth, gps, p, cell):
     for k in range(4):
         end, msgid, plen = _check_frame(buf, at, n)
         if end < 0 or msgid != ids[k]:
-            return False, np.int64(0), False
+            return False, np.int64(0), False, False
         _payload(buf, at, plen, sizes[k], p[k])
         at = end
     has_gps = False
+    has_batt = False
     if at < n:
         end, msgid, plen = _check_frame(buf, at, n)
-        if end != n or msgid != _GPS_ID:
-            return False, np.int64(0), False
-        _payload(buf, at, plen, _GPS_SIZE, p[4])
-        has_gps = True
+        if end < 0 or msgid != _GPS_ID and msgid != _BATT_ID:
+            return False, np.int64(0), False, False
+        if msgid == _GPS_ID:
+            _payload(buf, at, plen, _GPS_SIZE, p[4])
+            has_gps = True
+            at = end
+            if at < n:
+                end, msgid, plen = _check_frame(buf, at, n)
+                if end < 0 or msgid != _BATT_ID:
+                    return False, np.int64(0), False, False
+        if at < n:
+            if end != n:
+                return False, np.int64(0), False, False
+            _payload(buf, at, plen, _BATT_SIZE, p[5])
+            has_batt = True
     t_us = _decode_fields(p[0], p[1], p[2], p[3], p[4], has_gps, g, sensors, truth, gps, cell)
-    return True, t_us, has_gps
+    if has_batt:
+        _decode_battery(p[5], batt)
+    return True, t_us, has_gps, has_batt
 
 
-_PERIOD_IDS = {_SENS_ID: 0, _HSQ_ID: 1, _ATT_ID: 2, _LPOS_ID: 3, _GPS_ID: 4}
-_PERIOD_SIZES = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE, _GPS_SIZE)
+_PERIOD_IDS = {_SENS_ID: 0, _HSQ_ID: 1, _ATT_ID: 2, _LPOS_ID: 3, _GPS_ID: 4, _BATT_ID: 5}
+_PERIOD_SIZES = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE, _GPS_SIZE, _BATT_SIZE)
 
 
 class PeriodDecoder:
@@ -681,32 +794,35 @@ class PeriodDecoder:
         """Valid frames of other messages (HEARTBEAT, GPS_GLOBAL_ORIGIN, PARAM_VALUE, COMMAND_ACK, ...)."""
         self._mav = mavlink.MAVLink(None)
         self._mav.robust_parsing = True
-        self._p = np.zeros((5, 72), np.uint8)
+        self._p = np.zeros((6, 72), np.uint8)
         self._cell = np.zeros(1, np.uint32)
         # Compile (or load from Numba's cache) now, not on the first state.
         _decode_period(np.frombuffer(b"", np.uint8), self.g, np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE),
-                       np.empty(L.GPS_SIZE), self._p, self._cell)  # fmt: skip
+                       np.empty(L.GPS_SIZE), np.empty(L.BATT_SIZE), self._p, self._cell)  # fmt: skip
+        _decode_battery(self._p[5], np.empty(L.BATT_SIZE))
         self._check(np.zeros(1, np.uint8), 0)
 
     def decode(self, data: bytes) -> tuple[SimFrame | None, list]:
         """(the period's SimFrame or None, the other messages as pymavlink objects, in order)."""
         sensors, truth, gps = np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE), np.empty(L.GPS_SIZE)
-        ok, t_us, has_gps = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps, self._p,
-                                           self._cell)  # fmt: skip
+        batt = np.empty(L.BATT_SIZE)
+        ok, t_us, has_gps, has_batt = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps,
+                                                     batt, self._p, self._cell)  # fmt: skip
         if ok:
             # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
-            return _new_tuple(SimFrame, (int(t_us), sensors, gps if has_gps else None, truth)), []
-        return self._walk(data, sensors, truth, gps)
+            return _new_tuple(SimFrame, (int(t_us), sensors, gps if has_gps else None, truth,
+                                         batt if has_batt else None)), []
+        return self._walk(data, sensors, truth, gps, batt)
 
     @staticmethod
     def _check(buf: np.ndarray, at: int) -> tuple[int, int, int]:
         return _check_frame(buf, at, buf.size)
 
-    def _walk(self, data: bytes, sensors, truth, gps) -> tuple[SimFrame | None, list]:
+    def _walk(self, data: bytes, sensors, truth, gps, batt=None) -> tuple[SimFrame | None, list]:
         buf = np.frombuffer(data, np.uint8)
         n = len(data)
         pos = 0
-        seen = [False] * 5
+        seen = [False] * 6
         others = []
         while pos < n:
             if data[pos] != 0xFD or n - pos < 12:
@@ -741,7 +857,10 @@ class PeriodDecoder:
             return None, others
         t_us = _decode_fields(self._p[0], self._p[1], self._p[2], self._p[3], self._p[4], seen[4], self.g,
                               sensors, truth, gps, self._cell)  # fmt: skip
-        return SimFrame(int(t_us), sensors, gps if seen[4] else None, truth), others
+        if seen[5]:
+            batt = np.empty(L.BATT_SIZE) if batt is None else batt
+            _decode_battery(self._p[5], batt)
+        return SimFrame(int(t_us), sensors, gps if seen[4] else None, truth, batt if seen[5] else None), others
 
 
 __all__ = [

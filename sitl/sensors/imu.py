@@ -59,6 +59,12 @@ IMU_S_GYR_ON = 9
 """Standard normals of the gyroscope turn-on bias (3 values)."""
 IMU_S_SIZE = 12
 
+ACC_RANGE = 16.0 * 9.80665
+"""Accelerometer full scale, m/s^2 per axis (+-16 g, a common consumer IMU range): a reading beyond
+it clips, as a real one does (a hard touchdown's one-period impulse goes past it)."""
+GYR_RANGE = math.radians(2000.0)
+"""Gyroscope full scale, rad/s per axis (+-2000 deg/s)."""
+
 IMU_DRAWS = 12
 """Standard normals per sample: accel white (3), gyro white (3), accel walk (3), gyro walk (3)."""
 IMU_TURN_ON_DRAWS = 6
@@ -131,6 +137,8 @@ def imu_step(state, sf, rates, p, noise, dt):
                   + state[IMU_S_ACC_WALK + i] + p[IMU_P_ACC_RND] * noise[i])
         gyr[i] = (rates[i] + p[IMU_P_GYR_BIAS + i] + p[IMU_P_GYR_BON] * state[IMU_S_GYR_ON + i]
                   + state[IMU_S_GYR_WALK + i] + p[IMU_P_GYR_RND] * noise[3 + i])
+        acc[i] = min(max(acc[i], -ACC_RANGE), ACC_RANGE)  # the sensor's full scale
+        gyr[i] = min(max(gyr[i], -GYR_RANGE), GYR_RANGE)
         new[IMU_S_ACC_WALK + i] = state[IMU_S_ACC_WALK + i] + p[IMU_P_ACC_RW] * sq * noise[6 + i]
         new[IMU_S_GYR_WALK + i] = state[IMU_S_GYR_WALK + i] + p[IMU_P_GYR_RW] * sq * noise[9 + i]
     return new, acc, gyr

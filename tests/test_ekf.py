@@ -302,7 +302,8 @@ def test_gps_loss_in_hover_drag_fusion_bounds_velocity_and_tilt(wind):
           f"velocity {vel_off:.3f} m/s, drift {drift_off:.2f} m")
     # In wind the true tilt is ~11 deg and the wind / accelerometer-bias split is only as good as the hover lets it.
     assert tilt_on < (1.0 if wind == (0.0, 0.0) else 1.5) and vel_on < 0.25 and drift_on < 2.0
-    assert np.all(np.abs(w - np.asarray(wind)) < 0.3)
+    # EKF2_DRAG_NOISE 0.5 (so Dryden turbulence does not drag the velocity about) learns the wind to ~0.3 m/s.
+    assert np.all(np.abs(w - np.asarray(wind)) < 0.4)
     if wind == (0.0, 0.0):
         assert drift_off > 2.0 * drift_on  # what the drag buys (without it the wind case is worse still)
 

@@ -63,7 +63,8 @@ EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
     ("EKF2_NOAID_NOISE", 10.0, _R, 0.5, 50.0, "m", "Measurement noise for non-aiding (constant) position"),
     ("EKF2_DRAG_CTRL", 1, _I, 0, 1, "", "Multirotor drag fusion (wind estimation; bounds velocity without GNSS)"),
     ("EKF2_MCOEF", round(_AIRFRAME_MCOEF, 3), _R, 0.0, 1.0, "1/s", "Propeller momentum drag coefficient for multi-rotor wind estimation"),
-    ("EKF2_DRAG_NOISE", 0.1, _R, 0.01, 10.0, "(m/s^2)^2", "Specific drag force observation noise variance"),
+    ("EKF2_DRAG_NOISE", 0.5, _R, 0.01, 10.0, "(m/s^2)^2",
+     "Specific drag force observation noise variance (PX4 2.5; 0.5 bounds dead reckoning yet rides out turbulence)"),
     ("EKF2_WIND_NSD", 0.05, _R, 0.0, 1.0, "m/s^2/sqrt(Hz)", "Process noise spectral density for wind velocity prediction"),
 )
 

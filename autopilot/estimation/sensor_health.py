@@ -58,6 +58,10 @@ class HealthLimits:
     """Then: no 3D fix for this many of the receiver's message intervals (0.6 s at the default
     5 Hz, 3 s at 1 Hz): a lost fix shows within a second at any rate, and messages arriving on time
     never look late."""
+    implausible_samples: int = 2
+    """Consecutive implausible samples that make a sensor unhealthy. One alone is an impact (the
+    period of a touchdown, when the ground stops the vehicle at once), not a failed sensor: garbage
+    is implausible sample after sample."""
     acc_full_scale: float = 16.0 * 9.80665
     """The accelerometer's full scale per axis, m/s^2: a reading clipped there is saturated, not garbage."""
     gyro_full_scale: float = math.radians(2000.0)
@@ -135,6 +139,8 @@ class SensorHealth:
         """Time of each unit's newest fresh, plausible sample, s."""
         self._bad = {u.name: -math.inf for u in UNITS}
         """Time of each unit's newest fresh but implausible sample, s."""
+        self._implausible_run = {u.name: 0 for u in UNITS}
+        """Consecutive fresh implausible samples of each unit."""
         self._press: tuple[float, float] | None = None
         """(time s, hPa) of the newest fresh barometer sample, for the step check."""
         self._implausible = 0
@@ -170,9 +176,11 @@ class SensorHealth:
                                 (MAG, fields & FIELD_MAG == FIELD_MAG, ok_mag),
                                 (BARO, bool(fields & FIELD_PRESS), ok_baro)):  # fmt: skip
             if fresh:
+                run = self._implausible_run
+                run[unit.name] = 0 if ok else run[unit.name] + 1
                 if ok:
                     last[unit.name] = t
-                else:
+                elif run[unit.name] >= lim.implausible_samples:
                     bad[unit.name] = t
         if gps is not None:
             if self._gps_t is not None and t > self._gps_t:

@@ -134,11 +134,11 @@ class Navigator:
     def land(self, est: Estimate, xy: np.ndarray | None) -> None:
         """Land at xy, m (None: where the vehicle is)."""
         self.plan = land_plan(est.xi, est.xi[:2] if xy is None else xy, self.psi_hold, self.settings.acceptance_radius)
-        self._next_step(est)
+        self._next_step(est, continuing=False)
 
     def return_to_launch(self, est: Estimate) -> None:
         self.plan = return_plan(est.xi, self.psi_hold, self.settings)
-        self._next_step(est)
+        self._next_step(est, continuing=False)
 
     def reposition(self, est: Estimate, target: np.ndarray, psi: float, speed: float | None) -> None:
         """Fly to target, m, and hold there; at ``speed``, m/s (None: the speed in force)."""
@@ -179,13 +179,16 @@ class Navigator:
         self.task = Goto(leg, psi, radius)
         self.psi_hold = psi
 
-    def _next_step(self, est: Estimate) -> None:
+    def _next_step(self, est: Estimate, continuing: bool = True) -> None:
+        """Start the plan's next step. ``continuing``: the step follows the current task in the same
+        manoeuvre (False for a Land or Return commanded now: a landing then starts where the vehicle
+        is, not at the target of a leg it was flying, as PX4 lands where it is)."""
         step = self.plan.pop(0)
         if isinstance(step, GotoStep):
             self._goto(est, step.target, step.psi, step.radius)
             return
         # Wait or land on the point the previous leg aimed at, not wherever its acceptance radius let us stop.
-        aimed = self.task.target if isinstance(self.task, Goto) else None
+        aimed = self.task.target if continuing and isinstance(self.task, Goto) else None
         if isinstance(step, WaitStep):
             point = aimed if aimed is not None else est.xi.copy()
             self.task = Wait(point, self.psi_hold, est.t + step.seconds)

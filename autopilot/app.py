@@ -9,7 +9,8 @@ The answer goes out before the telemetry is built, so the SITL integrates the ne
 the other core while this process sends its streams. Then ground-station messages are dispatched
 by type (PARAM_* to the parameter protocol; COMMAND_*, SET_MODE, SET_POSITION_TARGET_LOCAL_NED
 and FILE_TRANSFER_PROTOCOL to the command protocol; MISSION_* to the mission protocol; HEARTBEAT
-to the link's bookkeeping; PING answered; REQUEST_DATA_STREAM and anything else ignored), and
+to the link's bookkeeping and, from a ground station, to the link-loss failsafe; PING answered;
+REQUEST_DATA_STREAM and anything else ignored), and
 every ``WALL_TICK_S`` the wall-clock duties run: protocol time-outs and paced parameter streams,
 TCP reconnection, the simulator link's health, the HEARTBEAT fallback.
 
@@ -36,6 +37,7 @@ from typing import Any, TextIO
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.commander.link_loss import LINK_LOSS_PARAM_NAMES, LinkLoss, LinkLossParams
 from autopilot.flight import FlightController, FlightMode
 from autopilot.mavlink.commands import CommandProtocol
 from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, open_links
@@ -46,6 +48,10 @@ from autopilot.estimation.params import EKF2_PARAMS, EkfParams
 from autopilot.estimation.source import EstimateSource
 from autopilot.mavlink.simlink import SimLink, truth_estimate
 from autopilot.mavlink.telemetry import Telemetry
+from autopilot.commander.geofence_failsafe import GeofenceFailsafe
+from autopilot.mavlink.mission_protocol import FENCE, RALLY
+from autopilot.navigation.geofence import GEOFENCE_PARAMS, Fence, GeofenceSettings
+from autopilot.navigator.mission import MissionState
 from autopilot.parameters import ParamError, ParamStore, f32
 from autopilot.safety.battery_failsafe import BatteryAction, BatteryFailsafeParams
 from autopilot.safety.battery_monitor import BATTERY_PARAM_NAMES, BatteryMonitor
@@ -190,6 +196,12 @@ class AutopilotApp:
         self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate)
         self.battery = BatteryMonitor(self._battery_params())
         self.flight.prearm_check = self._prearm_failure  # the estimator's checks, then the battery's
+        self.geofence = GeofenceFailsafe(self._geofence_settings())
+        self.flight.commander.failsafes.add(self.geofence)  # fence, home and GF_* set below and on change
+        self.flight.commander.mission_check = lambda: self.geofence.mission_refusal(self.flight.mission)
+        self.link_loss = LinkLoss(self._link_loss_params(),
+                                  mission_finished=lambda: self.flight.mission_state is MissionState.COMPLETE)
+        self.flight.commander.failsafes.add(self.link_loss)  # fed every ground-station HEARTBEAT (_dispatch_msg)
         self._position_valid = False
         self.sim = SimLink(
             self.sysid, config.sitl_port, host=config.sim_host, w_max=vehicle.w_max, g=vehicle.g,
@@ -206,11 +218,13 @@ class AutopilotApp:
             self.state, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
             on_mission_changed=self._mission_changed, on_set_current=self.flight.set_current_item,
             current_seq=lambda: self.flight.mission_seq,
+            on_fence_changed=self._fence_changed, on_rally_changed=self._rally_changed,
         )  # fmt: skip
         self.telemetry = Telemetry(
             self.flight, self.links.broadcast, self.send, self.sysid, COMPONENT_ID, self.profile,
             sim_healthy=lambda: self.sim.healthy, mission=lambda: self.missions.mission, nav=self.nav,
-            battery=self.battery,
+            battery=self.battery, geofence=self.geofence,
+            list_ids=lambda: (self.missions.list_id(FENCE), self.missions.list_id(RALLY)),
         )  # fmt: skip
         self.params = ParamProtocol(self.store, self.send, self.links.broadcast, self.sysid, COMPONENT_ID,
                                     self.profile, on_change=self._param_changed)  # fmt: skip
@@ -220,6 +234,8 @@ class AutopilotApp:
                                         inject_failure=self.sim.inject_failure)  # fmt: skip
         if len(self.missions.mission.items) > 0:
             self.flight.set_mission(self.missions.mission)
+        self.geofence.set_fence(self.missions.fence)  # the stored fence and rally points
+        self.flight.navigator.rally = self.missions.rally
         self._dispatch: dict[str, Any] = {}
         for kind in _PARAM_MSGS:
             self._dispatch[kind] = self.params.handle
@@ -249,6 +265,32 @@ class AutopilotApp:
     def _set_home(self, origin: Any) -> None:
         self.flight.set_home(origin)
         self.nav.set_home(origin)
+        self.geofence.set_home(origin)
+
+    def _geofence_settings(self) -> GeofenceSettings:
+        return GeofenceSettings.from_store({d.name: self.store.get(d.name) for d in GEOFENCE_PARAMS})
+
+    def _fence_changed(self, fence: Fence) -> None:
+        """An accepted FENCE upload or clear: the failsafe and the mission check use it from the next step."""
+        self.geofence.set_fence(fence)
+        self.telemetry.mission_changed()  # MISSION_CURRENT.fence_id
+
+    def _rally_changed(self, points: Any) -> None:
+        """An accepted RALLY upload or clear: the next Return chooses among these and home."""
+        self.flight.navigator.rally = tuple(points)
+        self.telemetry.mission_changed()  # MISSION_CURRENT.rally_points_id
+
+    def _link_loss_params(self) -> LinkLossParams:
+        return LinkLossParams.from_store({name: self.store.get(name) for name in LINK_LOSS_PARAM_NAMES})
+
+    def _gcs_heartbeat(self, msg: Any, now: float) -> None:
+        """A HEARTBEAT that passed the links' checks: a ground station's feeds the link-loss failsafe
+        (its time on the wall clock and on the simulator's, the last frame's)."""
+        if msg.type != mavlink.MAV_TYPE_GCS:
+            return
+        regained = self.link_loss.heartbeat(now, max(self._last_t_usec, 0) / 1e6)  # as sim_seconds(est)
+        if regained is not None:
+            self.telemetry.statustext(regained.text, regained.severity)
 
     def _battery_params(self) -> BatteryFailsafeParams:
         return BatteryFailsafeParams.from_store({name: self.store.get(name) for name in BATTERY_PARAM_NAMES})
@@ -301,8 +343,14 @@ class AutopilotApp:
         if name.startswith("EKF2_") or name == "AHRS_EKF_TYPE":
             self.nav.set_params(self._ekf_params(), self._source())
             return
+        if name in LINK_LOSS_PARAM_NAMES:
+            self.link_loss.set_params(self._link_loss_params())
+            return
         if name in BATTERY_PARAM_NAMES:
             self.battery.set_params(self._battery_params())
+            return
+        if name.startswith("GF_"):
+            self.geofence.set_params(self._geofence_settings())
             return
         self.flight.update_settings(self.store.flight_settings())
         vehicle = self.flight.settings.vehicle
@@ -484,7 +532,9 @@ class AutopilotApp:
                 if not handler(msg, link):
                     self.ignored += 1
             elif kind == "HEARTBEAT":
-                link.note_heartbeat(msg, time.monotonic())
+                now = time.monotonic()
+                link.note_heartbeat(msg, now)
+                self._gcs_heartbeat(msg, now)
             elif kind == "PING":
                 self._ping(msg, link)
             else:

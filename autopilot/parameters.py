@@ -30,8 +30,9 @@ Decisions a reader may look for:
 - MAV_SYS_ID is read-only: the system id is fixed by ``--instance`` (sysid = N + 1) because the
   ports, the SITL link and the ground stations' vehicle lists all follow from it; a PARAM_SET is
   refused (the PARAM_VALUE that answers it carries the real id).
-- NAV_DLL_ACT, NAV_RCL_ACT and COM_RC_IN_MODE are informational: this vehicle has no RC link and
-  no data-link-loss failsafe, and the values say so (0 = disabled, 4 = stick input disabled).
+- NAV_RCL_ACT and COM_RC_IN_MODE are informational: this vehicle has no RC link, so PX4's RC-loss
+  failsafe has nothing to watch, and the values say so (4 = stick input disabled). The data-link
+  loss failsafe is real: NAV_DLL_ACT and COM_DL_LOSS_T (``autopilot.commander.link_loss``).
 - SYS_AUTOSTART 5001 is PX4's "Generic Quadcopter +" airframe, the paper's "+" layout.
 - NAV_LOITER_RAD is left out: PX4 uses it for fixed-wing loiter circles; a multicopter holds a point.
   LNDMC_Z_VEL_MAX is left out too: the flight controller's touchdown detector has fixed thresholds.
@@ -51,6 +52,8 @@ from autopilot.estimation.params import EKF2_PARAMS
 from autopilot.estimation.source import SOURCE_PARAMS
 from autopilot.mavlink.failure_injection import FAILURE_PARAMS
 from autopilot.safety.battery_failsafe import BATTERY_PARAMS
+from autopilot.commander.link_loss import LINK_LOSS_PARAMS
+from autopilot.navigation.geofence import GEOFENCE_PARAMS
 from autopilot.param_def import INT32, REAL32, ParamDef, ParamError, format_value, f32  # noqa: F401 - re-exported
 from autopilot.storage import StateDir
 from quadcore.model.params import VehicleParams
@@ -164,7 +167,6 @@ _NAV = (
 
 _PX4 = (
     # Read by QGC / MAVSDK; informational here (see the module docstring).
-    ParamDef("NAV_DLL_ACT", 0, INT32, 0, 6, "", "Data-link loss action (0 = disabled; not implemented)", "NAV"),
     ParamDef("NAV_RCL_ACT", 0, INT32, 0, 6, "", "RC loss action (0 = disabled; no RC)", "NAV"),
     ParamDef("COM_RC_IN_MODE", 4, INT32, 0, 4, "", "Manual control input (4 = stick input disabled)", "COM"),
     ParamDef("SYS_AUTOSTART", 5001, INT32, 0, 9999999, "", "Airframe id (5001 = PX4 Generic Quadcopter +)", "SYS"),
@@ -198,7 +200,8 @@ def _sim_params() -> tuple[ParamDef, ...]:
 
 
 PARAMS: tuple[ParamDef, ...] = (
-    _STB + _TRK + _MC + _VEH + _NAV + _PX4 + EKF2_PARAMS + SOURCE_PARAMS + FAILURE_PARAMS + BATTERY_PARAMS + _sim_params()
+    _STB + _TRK + _MC + _VEH + _NAV + _PX4 + EKF2_PARAMS + SOURCE_PARAMS + FAILURE_PARAMS + BATTERY_PARAMS
+    + LINK_LOSS_PARAMS + GEOFENCE_PARAMS + _sim_params()
 )
 """Every parameter, in index order (PARAM_VALUE.param_index)."""
 

@@ -339,12 +339,12 @@ _COLUMNS = (
 
 def table(rows: dict[str, list[EstimationErrors]]) -> str:
     """The RMS table (medians over the runs of each row), with the goals as the last line."""
-    out = [f"{'flight':24s}" + "".join(f"{h:>11s}" for _, h in _COLUMNS) + "   steps"]
+    out = [f"{'flight':36s}" + "".join(f"{h:>11s}" for _, h in _COLUMNS) + "   steps"]
     for name, runs in rows.items():
         med = {f.name: statistics.median(getattr(r, f.name) for r in runs) for f in fields(EstimationErrors)}
         label = f"{name} (median of {len(runs)})" if len(runs) > 1 else name
-        out.append(f"{label:24s}" + "".join(f"{med[k]:11.3f}" for k, _ in _COLUMNS) + f"{int(med['samples']):8d}")
-    out.append(f"{'goal (RMS)':24s}" + "".join(f"{'< ' + format(GOALS[k], 'g') if k in GOALS else '-':>11s}"
+        out.append(f"{label:36s}" + "".join(f"{med[k]:11.3f}" for k, _ in _COLUMNS) + f"{int(med['samples']):8d}")
+    out.append(f"{'goal (RMS)':36s}" + "".join(f"{'< ' + format(GOALS[k], 'g') if k in GOALS else '-':>11s}"
                                                for k, _ in _COLUMNS))  # fmt: skip
     return "\n".join(out)
 

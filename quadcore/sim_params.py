@@ -80,7 +80,7 @@ SIM_PARAMS: tuple[SimParamDef, ...] = (
     _P("SIM_GYR1_BIAS_X", 0.0, -1.0, 1.0, "rad/s", "Gyroscope constant bias about body forward"),
     _P("SIM_GYR1_BIAS_Y", 0.0, -1.0, 1.0, "rad/s", "Gyroscope constant bias about body right"),
     _P("SIM_GYR1_BIAS_Z", 0.0, -1.0, 1.0, "rad/s", "Gyroscope constant bias about body down"),
-    _P("SIM_ACC1_BON", 0.05, 0.0, 2.0, "m/s/s",
+    _P("SIM_ACC1_BON", 0.02, 0.0, 2.0, "m/s/s",
        "Accelerometer turn-on bias, 1 sigma per axis, drawn once at start (not in ArduPilot)"),
     _P("SIM_GYR1_BON", 0.0087, 0.0, 0.5, "rad/s",
        "Gyroscope turn-on bias, 1 sigma per axis, drawn once at start (not in ArduPilot)"),

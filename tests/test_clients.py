@@ -532,6 +532,15 @@ def test_pymavlink_square_mission() -> None:
                 assert it.z == pytest.approx(w.z, abs=1e-3)
             assert [it.seq for it in stored] == list(range(6))
 
+            # As a pymavlink script waits before arming a real vehicle (ArduPilot's autotest
+            # wait_ready_to_arm): SYS_STATUS says the pre-arm checks pass (the estimator has converged).
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                status = link.recv(["SYS_STATUS"], 5.0)
+                if status is not None and status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK:
+                    break
+            else:
+                raise AssertionError("never ready to arm" + context())
             assert link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED, context()
             link.mav.set_mode_auto()  # MAV_CMD_MISSION_START, as pymavlink users call it
             ack = link.recv(["COMMAND_ACK"], 3.0)

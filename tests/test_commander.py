@@ -9,6 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from autopilot.tasks.land import Land
+
 from autopilot.commander.arming import auto_disarm_reason, prearm_failure
 from autopilot.commander.commander import Commander
 from autopilot.commander.failsafe import (
@@ -180,7 +182,10 @@ def test_touchdown_then_auto_disarm_after_com_disarm_land():
         v.step((0.0, 0.0, 0.0))
         if t_land is None and v.nav.task is None:
             t_land = v.t
-    assert t_land == pytest.approx(0.004 * 3 + 0.5, abs=0.005)  # TOUCHDOWN_TIME still on the ground
+    # On the ground from the command on: touchdown once the descending reference is TOUCHDOWN_PUSH below
+    # the vehicle (the ground blocks the descent), then TOUCHDOWN_TIME of that.
+    blocked = (3.0 + Land.TOUCHDOWN_PUSH) / S.land_speed
+    assert t_land == pytest.approx(0.004 * 3 + blocked + Land.TOUCHDOWN_TIME, abs=0.01)
     assert v.t - t_land == pytest.approx(S.disarm_land_delay, abs=0.005)
     texts = [e.text for e in v.events.drain() if isinstance(e, StatusText)]
     assert texts[-1] == "auto-disarmed after landing"

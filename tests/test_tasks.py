@@ -58,14 +58,26 @@ def test_land_descends_at_its_rate_then_aims_below_ground():
     assert land.reference(30.0).pos[2] == -0.5 and land.reference(30.0).vel == ZERO  # floored 0.5 m below ground
 
 
-def test_touchdown_needs_half_a_second_low_and_still():
+def test_touchdown_needs_a_blocked_descent_held_for_half_a_second():
+    # Descending from 1 m at 0.5 m/s from t = 0: the reference passes z = -0.05 (0.1 m under a vehicle
+    # resting at 0.05 m) at t = 2.1 s.
     land = Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0)
-    assert not land.update(at(1.0, (0.0, 0.0, 0.05)))
-    assert not land.update(at(1.4, (0.0, 0.0, 0.05)))
-    assert not land.update(at(1.45, (0.0, 0.0, 0.05), (0.0, 0.0, -0.3)))  # moving: starts again
-    assert not land.update(at(1.9, (0.0, 0.0, 0.05)))
-    assert land.update(at(2.4, (0.0, 0.0, 0.05)))  # 0.5 s since 1.9
-    assert not Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0).update(at(5.0, (0.0, 0.0, 0.15)))  # above TOUCHDOWN_ALT
+    assert not land.update(at(1.0, (0.0, 0.0, 0.05)))  # still, but the descent is not blocked yet
+    assert not land.update(at(2.2, (0.0, 0.0, 0.05)))  # blocked: the half second starts
+    assert not land.update(at(2.4, (0.0, 0.0, 0.05), (0.0, 0.0, -0.3)))  # moving down: starts again
+    assert not land.update(at(2.5, (0.0, 0.0, 0.05)))
+    assert land.update(at(3.0, (0.0, 0.0, 0.05)))  # 0.5 s since 2.5
+    # The estimated height is only a loose gate: 0.4 m off on the ground still lands ...
+    assert Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0).update(at(5.0, (0.0, 0.0, 0.4))) is False
+    off = Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0)
+    off.update(at(5.0, (0.0, 0.0, 0.4)))
+    assert off.update(at(5.5, (0.0, 0.0, 0.4)))
+    # ... but not a hover 1.5 m up, nor a vehicle sliding sideways at 2 m/s.
+    high = Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0)
+    assert not high.update(at(5.0, (0.0, 0.0, 1.5))) and not high.update(at(6.0, (0.0, 0.0, 1.5)))
+    slide = Land(np.zeros(2), 1.0, 0.0, 0.5, 0.0)
+    assert not slide.update(at(5.0, (0.0, 0.0, 0.05), (2.0, 0.0, 0.0)))
+    assert not slide.update(at(6.0, (0.0, 0.0, 0.05), (2.0, 0.0, 0.0)))
 
 
 def test_wait_holds_until_its_time():

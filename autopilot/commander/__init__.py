@@ -11,6 +11,10 @@
 - ``failsafe``: the ``Failsafe`` interface, its actions, the registry and today's failsafes
   (position loss, offboard loss). New failsafes implement ``Failsafe`` and are registered with
   ``Commander.failsafes.add``.
+- ``link_loss``: the data-link-loss failsafe (NAV_DLL_ACT after COM_DL_LOSS_T without a ground
+  station's HEARTBEAT), registered and fed by the application.
+- ``geofence_failsafe``: the geofence failsafe (GF_ACTION, GF_PREDICT: brake short of the fence,
+  then act) and the mission's fence check.
 - ``saturation``: the rotor-saturation monitor behind "Rotors saturated".
 
 Package imports are explicit (``from autopilot.commander.modes import FlightMode``): the modules

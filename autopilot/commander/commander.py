@@ -69,6 +69,8 @@ class Commander:
         """False while the simulator link is down (set by the app): no arming on a stale estimate."""
         self.prearm_check: Callable[[], str] = _no_objection
         """The estimator's and sensors' pre-arm checks (set by the app): '' or why arming is refused."""
+        self.mission_check: Callable[[], str] = _no_objection
+        """The mission's feasibility (set by the app: the geofence's check): '' or why it may not start."""
         self.position_valid = True
         """The estimate's horizontal position can be trusted (set by the app each step). When it stops
         being so in flight, the position-loss failsafe lands; modes that need a position are refused."""
@@ -146,15 +148,16 @@ class Commander:
             self._carry_out([decision])
 
     def _carry_out(self, decisions: list[Decision]) -> None:
-        """Announce every decision; carry out the most severe action."""
+        """Announce every decision; carry out the most severe action (from its stop point, if it has one)."""
         for d in decisions:
             self._events.emit(StatusText(d.severity, d.text))
-        action = max(d.action for d in decisions)
+        top = max(decisions, key=lambda d: d.action)
+        action = top.action
         if action is FailsafeAction.WARN:
             return
         if self.status.mode is FlightMode.OFFBOARD:
             self.navigator.offboard.clear()  # the script's stream is not followed: a new one starts afresh
-        _FAILSAFE_RESPONSES[action](self)
+        _FAILSAFE_RESPONSES[action](self, top.stop_ned)
 
     # ----------------------------------------------------------------- arming
 
@@ -167,6 +170,9 @@ class Commander:
                                     status.landed_state, self.prearm_check())  # fmt: skip
             if reason:
                 return denied(f"Arming denied: {reason}")
+        if status.mode is FlightMode.MISSION and self.navigator.mission.ready and self.mission_check():
+            # PX4: in Mission mode the mission's feasibility is a pre-arm check.
+            return denied(f"Arming denied: {self.mission_check()}")
         status.armed = True
         shift = self._clock.restart()
         if shift is not None:
@@ -221,16 +227,22 @@ class Commander:
             self.status.mode = mode
             self._events.emit(ModeChanged(mode))
 
-    def enter_hold(self) -> CommandResult:
+    def enter_hold(self, stop_ned: tuple | None = None) -> CommandResult:
+        """Hold where the vehicle is, or (``stop_ned``, NED m) brake to rest there and hold it."""
         self._set_mode(FlightMode.HOLD)
         if self.flying:
-            self.navigator.hold_here(self.estimate)
+            if stop_ned is None:
+                self.navigator.hold_here(self.estimate)
+            else:
+                self.navigator.brake(self.estimate, model_from_ned(stop_ned))
         return ACCEPTED
 
     def enter_mission(self) -> CommandResult:
         mission = self.navigator.mission
         if not mission.ready:
             return denied("Mission mode denied: no mission uploaded")
+        if self.mission_check():
+            return denied(f"Mission mode denied: {self.mission_check()}")
         self._set_mode(FlightMode.MISSION)
         if self.status.armed:
             if mission.state is MissionState.COMPLETE:
@@ -265,20 +277,28 @@ class Commander:
             self._begin_takeoff(alt)
         return ACCEPTED
 
-    def land(self, ned_xy: tuple | None = None) -> CommandResult:
-        """Land where the vehicle is, or at a NED point (north, east), m."""
+    def land(self, ned_xy: tuple | None = None, stop_ned: tuple | None = None) -> CommandResult:
+        """Land where the vehicle is, or at a NED point (north, east), m; or (``stop_ned``, NED m)
+        brake to rest there and land on it."""
         self._set_mode(FlightMode.LAND)
         if not self.status.armed or self.status.landed_state is LandedState.ON_GROUND:
             return ACCEPTED
         xy = None if ned_xy is None else model_from_ned([ned_xy[0], ned_xy[1], 0.0])[:2]
-        self.navigator.land(self.estimate, xy)
+        self.navigator.land(self.estimate, xy, None if stop_ned is None else model_from_ned(stop_ned))
         return ACCEPTED
 
-    def return_to_launch(self) -> CommandResult:
+    def return_to_launch(self, stop_ned: tuple | None = None) -> CommandResult:
+        """Return to the nearest safe point and land; with ``stop_ned`` (NED m), brake to rest there first."""
         if not self.flying:
             return denied("Return denied: not flying")
         self._set_mode(FlightMode.RETURN)
-        self.navigator.return_to_launch(self.estimate)
+        self.navigator.return_to_launch(self.estimate, None if stop_ned is None else model_from_ned(stop_ned))
+        return ACCEPTED
+
+    def terminate(self) -> CommandResult:
+        """Flight termination (PX4 "terminate"): the motors stop at once, wherever the vehicle is."""
+        if self.status.armed:
+            self._disarm("Flight terminated: motors off")
         return ACCEPTED
 
     def start_mission(self, first: int = 0) -> CommandResult:
@@ -287,6 +307,8 @@ class Commander:
             return denied("Mission start denied: no mission uploaded")
         if not 0 <= first < len(mission.mission.items):
             return denied(f"Mission start denied: item {first} does not exist")
+        if self.mission_check():
+            return denied(f"Mission start denied: {self.mission_check()}")
         mission.restart(first)
         self._set_mode(FlightMode.MISSION)
         if self.status.armed:
@@ -323,9 +345,11 @@ class Commander:
         self.navigator.start_mission(self.estimate, seq)
 
 
-_FAILSAFE_RESPONSES: dict[FailsafeAction, Callable[[Commander], object]] = {
-    FailsafeAction.HOLD: Commander.enter_hold,
-    FailsafeAction.RETURN: Commander.return_to_launch,
-    FailsafeAction.LAND: Commander.land,
+_FAILSAFE_RESPONSES: dict[FailsafeAction, Callable[[Commander, tuple | None], object]] = {
+    FailsafeAction.HOLD: lambda c, stop: c.enter_hold(stop),
+    FailsafeAction.RETURN: lambda c, stop: c.return_to_launch(stop),
+    FailsafeAction.LAND: lambda c, stop: c.land(None, stop),
+    FailsafeAction.TERMINATE: lambda c, stop: c.terminate(),
 }
-"""What the commander does for each failsafe action (WARN only announces)."""
+"""What the commander does for each failsafe action (WARN only announces), given the decision's stop
+point (NED m, or None: from where the vehicle is)."""

@@ -18,7 +18,7 @@ Today's failsafes, without RC as on this vehicle:
   then, not every step.
 
 Geofence, battery and data-link loss failsafes implement ``Failsafe`` and are added with
-``Commander.failsafes.add``.
+``Commander.failsafes.add`` (the geofence's: ``autopilot.commander.geofence_failsafe``).
 """
 
 from __future__ import annotations
@@ -48,6 +48,8 @@ class FailsafeAction(enum.IntEnum):
     """Return to launch and land there (Return mode)."""
     LAND = 4
     """Land where the vehicle is (Land mode)."""
+    TERMINATE = 5
+    """Flight termination (PX4 "terminate", GF_ACTION 4): the motors stop at once; the vehicle falls."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,9 @@ class Decision:
     action: FailsafeAction
     severity: int
     text: str
+    stop_ned: tuple[float, float, float] | None = None
+    """Where to bring the vehicle to rest before the action (NED m about home): a predicted geofence
+    breach stops short of the fence; None: the action starts where the vehicle is."""
 
 
 @dataclass(frozen=True)

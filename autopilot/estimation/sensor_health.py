@@ -58,10 +58,9 @@ class HealthLimits:
     """Then: no 3D fix for this many of the receiver's message intervals (0.6 s at the default
     5 Hz, 3 s at 1 Hz): a lost fix shows within a second at any rate, and messages arriving on time
     never look late."""
-    implausible_samples: int = 2
-    """Consecutive implausible samples that make a sensor unhealthy. One alone is an impact (the
-    period of a touchdown, when the ground stops the vehicle at once), not a failed sensor: garbage
-    is implausible sample after sample."""
+    # One implausible sample alone is an impact (the period of a touchdown, when the ground stops the
+    # vehicle at once), not a failed sensor: a sensor is unhealthy from its second implausible sample
+    # within its timeout. Garbage is implausible again and again.
     acc_full_scale: float = 16.0 * 9.80665
     """The accelerometer's full scale per axis, m/s^2: a reading clipped there is saturated, not garbage."""
     gyro_full_scale: float = math.radians(2000.0)
@@ -139,8 +138,8 @@ class SensorHealth:
         """Time of each unit's newest fresh, plausible sample, s."""
         self._bad = {u.name: -math.inf for u in UNITS}
         """Time of each unit's newest fresh but implausible sample, s."""
-        self._implausible_run = {u.name: 0 for u in UNITS}
-        """Consecutive fresh implausible samples of each unit."""
+        self._odd = {u.name: -math.inf for u in UNITS}
+        """Time of each unit's newest implausible sample, s (one alone is an impact, two a failure)."""
         self._press: tuple[float, float] | None = None
         """(time s, hPa) of the newest fresh barometer sample, for the step check."""
         self._implausible = 0
@@ -171,17 +170,20 @@ class SensorHealth:
                 ok_baro = False
             self._press = (t, press)
         last, bad = self._last, self._bad
+        window_of = {GYRO.name: lim.imu_timeout_s, ACCEL.name: lim.imu_timeout_s, MAG.name: lim.mag_timeout_s,
+                     BARO.name: lim.baro_timeout_s}  # fmt: skip
         for unit, fresh, ok in ((GYRO, fields & FIELD_GYRO == FIELD_GYRO, ok_gyro),
                                 (ACCEL, fields & FIELD_ACC == FIELD_ACC, ok_acc),
                                 (MAG, fields & FIELD_MAG == FIELD_MAG, ok_mag),
                                 (BARO, bool(fields & FIELD_PRESS), ok_baro)):  # fmt: skip
             if fresh:
-                run = self._implausible_run
-                run[unit.name] = 0 if ok else run[unit.name] + 1
                 if ok:
                     last[unit.name] = t
-                elif run[unit.name] >= lim.implausible_samples:
-                    bad[unit.name] = t
+                else:
+                    odd = self._odd[unit.name]
+                    if t - odd <= window_of[unit.name]:  # a second one within the window: a failed sensor
+                        bad[unit.name] = t
+                    self._odd[unit.name] = t
         if gps is not None:
             if self._gps_t is not None and t > self._gps_t:
                 self._gps_interval = t - self._gps_t
@@ -190,8 +192,7 @@ class SensorHealth:
             self.gps_sats = int(gps[GPS_SATS])
             if self.gps_fix >= M.GPS_FIX_TYPE_3D_FIX:
                 last[GPS.name] = t
-        timeout = {GYRO.name: lim.imu_timeout_s, ACCEL.name: lim.imu_timeout_s, MAG.name: lim.mag_timeout_s,
-                   BARO.name: lim.baro_timeout_s, GPS.name: self._gps_timeout()}  # fmt: skip
+        timeout = {**window_of, GPS.name: self._gps_timeout()}
         bits = implausible = 0
         for unit in UNITS:
             window = timeout[unit.name]

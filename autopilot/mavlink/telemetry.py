@@ -30,6 +30,9 @@ healthy while the filter's attitude is valid, XY position control while its hori
 is; the controllers' bits need the simulator link; PREARM_CHECK ("ready to arm") is set exactly
 when the pre-arm checks pass (home known, every sensor healthy, the estimate converged). So
 MAVSDK's health checks pass when the vehicle can fly, not before, and a failed sensor shows.
+GEOFENCE is present and enabled while a fence zone or a GF_MAX_* limit is set, and healthy unless
+the vehicle is outside it (``autopilot.commander.geofence_failsafe``); MISSION_CURRENT carries the
+stored fence's and rally points' ids (fence_id, rally_points_id).
 
 Battery: the simulator's pack (``sitl.battery``), reported over the simulator link at 10 Hz and
 read through the battery monitor (``autopilot.safety.battery_monitor``): BATTERY_STATUS carries its
@@ -118,8 +121,9 @@ _AHRS = M.MAV_SYS_STATUS_AHRS
 _XY = M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _BATTERY = M.MAV_SYS_STATUS_SENSOR_BATTERY  # healthy below the critical level (_battery_health)
 _NEEDS_SIM = SENSORS_PRESENT & ~(_SENSOR_BITS | _AHRS | _XY | _PREARM | _BATTERY)
-_NO_FENCE_BREACH = M.MAV_SYS_STATUS_GEOFENCE
-"""Health only (no fence is present or enabled): MAVProxy's fence module reads a clear health bit as a breach."""
+_GEOFENCE = M.MAV_SYS_STATUS_GEOFENCE
+"""Present and enabled while a fence zone or a GF_MAX_* limit is set; healthy unless the vehicle is
+outside it. Healthy also without a fence: MAVProxy's fence module reads a clear health bit as a breach."""
 
 # MISSION_CURRENT.mission_mode (common.xml; no enum in pymavlink 2.4.50): 1 in mission mode, 2 suspended.
 _MISSION_MODE_MISSION, _MISSION_MODE_SUSPENDED = 1, 2
@@ -212,6 +216,8 @@ class Telemetry:
         mission: Callable[[], Any] = lambda: None,
         nav: NavView | None = None,
         battery: BatteryMonitor | None = None,
+        geofence: Any = None,
+        list_ids: Callable[[], tuple[int, int]] = lambda: (0, 0),
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """``flight`` is the FlightController (its state is read, never changed); ``broadcast(msg)``
@@ -219,7 +225,8 @@ class Telemetry:
         states are arriving, ``mission()`` returns the stored Mission (or None). ``nav`` is the
         estimate source (sensors, GPS receiver, filter status); without one (unit tests of the
         scheduling) the sensor messages are not sent and sensor health follows the simulator link.
-        ``clock`` is wall time.
+        ``geofence`` (the geofence failsafe: ``present``, ``breached``) gives SYS_STATUS its geofence
+        bits; ``list_ids()`` the (fence_id, rally_points_id) of MISSION_CURRENT. ``clock`` is wall time.
         """
         self.flight = flight
         self._broadcast = broadcast
@@ -231,6 +238,8 @@ class Telemetry:
         self._mission = mission
         self.nav = nav
         self.battery = battery if battery is not None else BatteryMonitor()
+        self.geofence = geofence
+        self._list_ids = list_ids
         self._clock = clock
         builders: dict[int, Callable[[], Any]] = {
             _ID["HEARTBEAT"]: self.heartbeat,
@@ -427,7 +436,8 @@ class Telemetry:
 
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
-        health = _NO_FENCE_BREACH | self._battery_health()
+        gf = self.geofence
+        health = (0 if gf is not None and gf.breached else _GEOFENCE) | self._battery_health()
         if not self._sim_healthy():
             return health
         health |= _NEEDS_SIM
@@ -436,8 +446,13 @@ class Telemetry:
             health |= (_SENSOR_BITS & ~_GPS) | _AHRS | _XY
             ready = self.flight.home is not None and not self.battery.arming_refusal()
             return health | (_GPS if self.flight.home is not None else 0) | (_PREARM if ready else 0)
-        health |= nav.health.bits
         status = nav.status
+        bits = nav.health.bits
+        if not (nav.flies_on_truth or status.converged):
+            # As PX4 reports it: the GPS is healthy once the estimator's GNSS checks pass and it has a
+            # global position (MAVSDK's is_global_position_ok, on which its examples arm).
+            bits &= ~_GPS
+        health |= bits
         if nav.flies_on_truth or status.attitude_valid:
             health |= _AHRS
         if nav.position_valid:
@@ -452,8 +467,9 @@ class Telemetry:
             mv, ca, pct = UINT16_MAX, -1, -1
         else:
             mv, ca, pct = min(int(round(r.voltage_v * 1000)), UINT16_MAX - 1), _centi_amps(r.current_a), _percent(r.remaining)
+        present = SENSORS_PRESENT | (_GEOFENCE if self.geofence is not None and self.geofence.present else 0)
         return M.MAVLink_sys_status_message(
-            SENSORS_PRESENT, SENSORS_PRESENT, self.health_bits(), min(int(self.load_permille), 1000),
+            present, present, self.health_bits(), min(int(self.load_permille), 1000),
             mv, ca, pct, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 
@@ -593,7 +609,9 @@ class Telemetry:
         else:
             total, mission_id = len(mission.items), mission.opaque_id
         mode = _MISSION_MODE_MISSION if f.mode is FlightMode.MISSION else _MISSION_MODE_SUSPENDED
-        return MissionCurrentMessage(max(int(f.mission_seq), 0), total, int(f.mission_state), mode, mission_id)
+        fence_id, rally_id = self._list_ids()
+        return MissionCurrentMessage(max(int(f.mission_seq), 0), total, int(f.mission_state), mode, mission_id,
+                                     fence_id, rally_id)
 
     def position_target_local_ned(self) -> Any:
         f = self.flight

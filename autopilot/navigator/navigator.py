@@ -5,6 +5,13 @@ turns manoeuvres (hold, take-off, go to, land, return, offboard) and mission ite
 (``autopilot.tasks``) one step at a time, and gives the control step the task's reference. It reads
 the vehicle status (armed, mode, landed state) and never writes it. Model frame (x North, y West,
 z up), origin at home; flight-clock times. No I/O here.
+
+Return is PX4's RTL_TYPE 0, "return to closest safe point" (see ``autopilot.navigator.plans``):
+climb to RTL_RETURN_ALT, fly to the nearest of home and the rally points (``rally``, set by the
+application from the RALLY list; the choice is made once, where the Return starts, and announced
+when there are rally points), land there. A failsafe that predicted a geofence breach hands Hold,
+Return and Land a stop point: the vehicle first brakes to rest there (``Brake``), short of the
+fence, and the manoeuvre starts from that point.
 """
 
 from __future__ import annotations
@@ -21,11 +28,13 @@ from autopilot.commander.modes import FlightMode
 from autopilot.commander.status import VehicleStatus
 from autopilot.estimation.estimate import Estimate
 from autopilot.events import MAV_SEVERITY_NOTICE, EventQueue, MissionCurrentChanged, StatusText
-from autopilot.mission import Mission, MissionItem
+from autopilot.mission import CMD_NAV_RETURN_TO_LAUNCH, Mission, MissionItem
+from autopilot.navigation.rally import RallyPoint, nearest
 from autopilot.navigator.mission import FlyItem, MissionExecutor, MissionFinished, MissionState
 from autopilot.navigator.offboard import OffboardSetpoints
 from autopilot.navigator.plans import (
     TAKEOFF_RADIUS,
+    BrakeStep,
     GotoStep,
     LandStep,
     PlanStep,
@@ -36,8 +45,8 @@ from autopilot.navigator.plans import (
     return_plan,
 )
 from autopilot.navigator.speeds import default_speeds
-from autopilot.tasks import FlightTask, Goto, Hold, Land, Offboard, Reference, Wait, plan_leg
-from quadcore.frames import GeoOrigin, model_from_ned, wrap_pi
+from autopilot.tasks import Brake, FlightTask, Goto, Hold, Land, Offboard, Reference, Wait, plan_leg
+from quadcore.frames import GeoOrigin, model_from_ned, ned_from_model, wrap_pi
 
 if TYPE_CHECKING:
     from autopilot.flight import FlightSettings
@@ -60,6 +69,8 @@ class Navigator:
         self.mission = MissionExecutor(events)
         self.home: GeoOrigin | None = None
         self.offboard = OffboardSetpoints()
+        self.rally: tuple[RallyPoint, ...] = ()
+        """The rally points (safe points) a Return may go to instead of home (set by the application)."""
 
     @property
     def flying(self) -> bool:
@@ -102,7 +113,7 @@ class Navigator:
         if isinstance(task, Goto):
             self.task = Hold(task.target, task.psi)
             return True
-        if isinstance(task, Wait):
+        if isinstance(task, (Wait, Brake)):
             self.task = Hold(task.point, task.psi)
             return True
         return False
@@ -131,14 +142,39 @@ class Navigator:
         """Climb straight up to alt, m above home."""
         self._goto(est, np.array([est.xi[0], est.xi[1], alt]), est.eta[2], min(TAKEOFF_RADIUS, self.settings.acceptance_radius))
 
-    def land(self, est: Estimate, xy: np.ndarray | None) -> None:
-        """Land at xy, m (None: where the vehicle is)."""
-        self.plan = land_plan(est.xi, est.xi[:2] if xy is None else xy, self.psi_hold, self.settings.acceptance_radius)
+    def brake(self, est: Estimate, stop: np.ndarray) -> None:
+        """Come to rest at ``stop`` (m, ahead on the ground track), then hold it."""
+        self.plan = [BrakeStep(np.array(stop, dtype=float))]
         self._next_step(est, continuing=False)
 
-    def return_to_launch(self, est: Estimate) -> None:
-        self.plan = return_plan(est.xi, self.psi_hold, self.settings)
+    def land(self, est: Estimate, xy: np.ndarray | None, stop: np.ndarray | None = None) -> None:
+        """Land at xy, m (None: where the vehicle is); with ``stop`` (m), brake to rest there first and land on it."""
+        if stop is not None:
+            self.plan = [BrakeStep(np.array(stop, dtype=float)), LandStep()]
+        else:
+            xy = est.xi[:2] if xy is None else xy
+            self.plan = land_plan(est.xi, xy, self.psi_hold, self.settings.acceptance_radius)
         self._next_step(est, continuing=False)
+
+    def return_to_launch(self, est: Estimate, stop: np.ndarray | None = None) -> None:
+        """Return to the nearest safe point and land (PX4 RTL_TYPE 0); with ``stop`` (m), brake to rest there first."""
+        start = est.xi if stop is None else np.array(stop, dtype=float)
+        destination = self.return_destination(start, announce=True)
+        brake: list[PlanStep] = [] if stop is None else [BrakeStep(start)]
+        self.plan = brake + return_plan(start, self.psi_hold, self.settings, destination)
+        self._next_step(est, continuing=False)
+
+    def return_destination(self, xi: np.ndarray, announce: bool = False) -> np.ndarray:
+        """Where a Return from xi (m) lands: the nearest of home and the rally points (model frame, m)."""
+        if not self.rally or self.home is None:
+            return np.zeros(3)
+        choice = nearest(self.rally, self.home, ned_from_model(xi))
+        if announce:
+            where = "home" if choice.is_home else f"rally point {choice.index}"
+            self._events.emit(StatusText(MAV_SEVERITY_NOTICE, f"Return: to {where}, {choice.distance:.0f} m away"))
+        dest = model_from_ned(choice.position_ned)
+        dest[2] = 0.0  # the ground is flat at home's height: the landing ends there
+        return dest
 
     def reposition(self, est: Estimate, target: np.ndarray, psi: float, speed: float | None) -> None:
         """Fly to target, m, and hold there; at ``speed``, m/s (None: the speed in force)."""
@@ -187,8 +223,12 @@ class Navigator:
         if isinstance(step, GotoStep):
             self._goto(est, step.target, step.psi, step.radius)
             return
-        # Wait or land on the point the previous leg aimed at, not wherever its acceptance radius let us stop.
-        aimed = self.task.target if continuing and isinstance(self.task, Goto) else None
+        if isinstance(step, BrakeStep):
+            self.task = Brake(est.xi, est.xi_dot, step.point, est.t, self.psi_hold)
+            return
+        # Wait or land on the point the previous leg (or brake) aimed at, not wherever its acceptance
+        # radius let us stop.
+        aimed = self.task.target if continuing and isinstance(self.task, (Goto, Brake)) else None
         if isinstance(step, WaitStep):
             point = aimed if aimed is not None else est.xi.copy()
             self.task = Wait(point, self.psi_hold, est.t + step.seconds)
@@ -245,4 +285,5 @@ class Navigator:
     def _item_plan(self, est: Estimate, item: MissionItem) -> list[PlanStep]:
         target = item_target(item, self.home, est.xi)
         on_ground = self.status.landed_state is LandedState.ON_GROUND
-        return item_plan(item, est.xi, target, on_ground, self.psi_hold, self.settings)
+        return_to = self.return_destination(est.xi, announce=True) if item.command == CMD_NAV_RETURN_TO_LAUNCH else None
+        return item_plan(item, est.xi, target, on_ground, self.psi_hold, self.settings, return_to)

@@ -1,7 +1,15 @@
 """The steps that fly a mission item, a Return and a landing, from where the vehicle is (pure functions).
 
-A plan is a list of steps the navigator turns into flight tasks one after the other: go to a point,
-wait there, land. Frames: the model frame (x North, y West, z up), origin at home.
+A plan is a list of steps the navigator turns into flight tasks one after the other: brake to a
+stop, go to a point, wait there, land. Frames: the model frame (x North, y West, z up), origin at
+home.
+
+Return follows PX4's RTL_TYPE 0 ("return to closest safe point", rtl_params.yaml; Return Mode docs,
+"Home/rally point return"): climb to RTL_RETURN_ALT (or stay higher), fly straight to the nearest
+of home and the rally points (``autopilot.navigation.rally.nearest``, chosen by the navigator when
+the Return starts) and land there. PX4 then descends to RTL_DESCEND_ALT and waits RTL_LAND_DELAY
+before landing; here the descent is the landing itself (no such parameters), and as the ground is
+flat at home's height a rally point's altitude does not change where the landing ends.
 """
 
 from __future__ import annotations
@@ -58,14 +66,24 @@ class LandStep:
     """Land on the point the previous leg aimed at (or where the vehicle is)."""
 
 
-PlanStep = Union[GotoStep, WaitStep, LandStep]
+@dataclass(frozen=True, eq=False)
+class BrakeStep:
+    """Come to rest at ``point`` (m), ahead on the ground track, decelerating from the vehicle's
+    velocity (a predicted geofence breach: PX4 GF_PREDICT stops short of the fence)."""
+
+    point: np.ndarray
 
 
-def return_plan(xi: np.ndarray, psi: float, s: FlightSettings) -> list[PlanStep]:
-    """Return (RTL): climb to RTL_RETURN_ALT (or stay higher), fly over home, land."""
+PlanStep = Union[GotoStep, WaitStep, LandStep, BrakeStep]
+
+
+def return_plan(xi: np.ndarray, psi: float, s: FlightSettings, destination: np.ndarray | None = None) -> list[PlanStep]:
+    """Return (PX4 RTL_TYPE 0): climb to RTL_RETURN_ALT (or stay higher) over xi, fly over
+    ``destination`` (the nearest safe point, model frame m; None: home), land there."""
     alt = max(s.rtl_alt, xi[2])
     r = s.acceptance_radius
-    return [GotoStep(np.array([xi[0], xi[1], alt]), psi, r), GotoStep(np.array([0.0, 0.0, alt]), psi, r), LandStep()]
+    dx, dy = (0.0, 0.0) if destination is None else (float(destination[0]), float(destination[1]))
+    return [GotoStep(np.array([xi[0], xi[1], alt]), psi, r), GotoStep(np.array([dx, dy, alt]), psi, r), LandStep()]
 
 
 def land_plan(xi: np.ndarray, xy: np.ndarray, psi: float, radius: float) -> list[PlanStep]:
@@ -90,10 +108,11 @@ def item_target(item: MissionItem, home: GeoOrigin | None, xi: np.ndarray) -> np
 
 
 def item_plan(item: MissionItem, xi: np.ndarray, target: np.ndarray, on_ground: bool, psi: float,
-              s: FlightSettings) -> list[PlanStep]:
+              s: FlightSettings, return_to: np.ndarray | None = None) -> list[PlanStep]:
     """The steps that fly one navigation item from xi to its target (``item_target``).
 
-    ``on_ground``: the vehicle has not taken off; ``psi``: the yaw held so far, rad.
+    ``on_ground``: the vehicle has not taken off; ``psi``: the yaw held so far, rad; ``return_to``:
+    where a NAV_RETURN_TO_LAUNCH item lands (model frame m; None: home).
     """
     radius = item.param2 if item.command == CMD_NAV_WAYPOINT and item.param2 > 0 else s.acceptance_radius
     if item.command in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME, CMD_NAV_LOITER_UNLIM) and math.isfinite(item.param4):
@@ -121,5 +140,5 @@ def item_plan(item: MissionItem, xi: np.ndarray, target: np.ndarray, on_ground: 
             plan.append(GotoStep(np.array([target[0], target[1], max(xi[2], LAND_APPROACH_MIN_ALT)]), psi, radius))
         plan.append(LandStep())
     elif item.command == CMD_NAV_RETURN_TO_LAUNCH:
-        plan.extend(return_plan(xi, psi, s))
+        plan.extend(return_plan(xi, psi, s, return_to))
     return plan

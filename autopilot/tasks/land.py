@@ -11,9 +11,14 @@ from autopilot.tasks.base import ZERO, Reference
 class Land:
     """Descend at ``speed``, m/s, from height z0 at flight time t0 over a point; done at touchdown."""
 
-    TOUCHDOWN_ALT = 0.1  # m above ground
-    TOUCHDOWN_SPEED = 0.2  # m/s
-    TOUCHDOWN_TIME = 0.5  # s the two must hold
+    # Touchdown as PX4's multicopter land detector sees it: a descent is commanded but the vehicle
+    # no longer moves down (the ground holds it), nor much sideways, for a while. The estimated
+    # height is only a loose gate: on the ground it can be some decimetres off (baro drift).
+    TOUCHDOWN_ALT = 1.0  # m: below this estimated height the detector is armed
+    TOUCHDOWN_VZ = 0.25  # m/s: vertical speed of a vehicle the ground stops (PX4 LNDMC_Z_VEL_MAX 0.25)
+    TOUCHDOWN_VXY = 1.5  # m/s: horizontal speed (PX4 LNDMC_XY_VEL_MAX)
+    TOUCHDOWN_PUSH = 0.1  # m: the reference is at least this far below the estimate (descent blocked)
+    TOUCHDOWN_TIME = 0.5  # s all of it must hold
 
     def __init__(self, xy: np.ndarray, z0: float, t0: float, speed: float, psi: float):
         self.xy = np.array(xy[:2], dtype=float)
@@ -30,7 +35,14 @@ class Land:
         return Reference((float(self.xy[0]), float(self.xy[1]), z), (0.0, 0.0, vz), ZERO, self.psi)
 
     def update(self, est: Estimate) -> bool:
-        low = est.xi[2] <= self.TOUCHDOWN_ALT and float(np.linalg.norm(est.xi_dot)) <= self.TOUCHDOWN_SPEED
+        z_ref = self.reference(est.t).pos[2]
+        v = est.xi_dot
+        low = (
+            est.xi[2] <= self.TOUCHDOWN_ALT
+            and z_ref <= est.xi[2] - self.TOUCHDOWN_PUSH
+            and abs(float(v[2])) <= self.TOUCHDOWN_VZ
+            and float(np.hypot(v[0], v[1])) <= self.TOUCHDOWN_VXY
+        )
         if not low:
             self._still_since = None
             return False

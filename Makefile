@@ -36,7 +36,7 @@ warmup: setup
 	$(PY) -m quadsim warmup
 
 test: setup-test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: setup-test
 	$(PY) bench/run.py

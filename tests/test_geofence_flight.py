@@ -11,6 +11,7 @@ points that lands at the nearer one. Each flight prints its numbers.
 from __future__ import annotations
 
 import math
+import time
 import queue
 
 import numpy as np
@@ -348,11 +349,14 @@ def test_max_hor_dist_lands_and_a_mission_outside_is_refused(tmp_path):
         assert refused.value.result == M.MAV_RESULT_DENIED
         with pytest.raises(CommandError):
             gcs.set_mode("MISSION")
-        gcs.run_for(0.0)
-        texts_ = [x for _, _, x in gcs.statustexts]
         want = "Mission start denied: Mission item 2 outside geofence: 30.0 m from home, GF_MAX_HOR_DIST 20 m"
-        assert want in texts_, texts_
-        assert any(x.startswith("Mission mode denied: Mission item 2") for x in texts_)
+        deadline = time.monotonic() + 5.0  # the simulation holds: the refusals' texts come on the wall clock
+        while True:
+            texts_ = [x for _, _, x in gcs.statustexts]
+            if want in texts_ and any(x.startswith("Mission mode denied: Mission item 2") for x in texts_):
+                break
+            assert time.monotonic() < deadline, texts_
+            time.sleep(0.05)
         gcs.release_hold()
         gcs.takeoff(ALT)
         _reposition(gcs, 0.0, 50.0)  # 50 m east

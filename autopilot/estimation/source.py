@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as M
 from autopilot.estimation.ekf import Ekf, EstimatorStatus
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
-from autopilot.estimation.sensor_health import ACCEL, BARO, GYRO, MAG, SensorHealth
+from autopilot.estimation.sensor_health import ACCEL, BARO, GPS, GYRO, MAG, SensorHealth
 from autopilot.param_def import INT32, ParamDef
 from quadcore.frames import GeoOrigin
 from quadcore.wire.sim_layout import (
@@ -92,7 +92,9 @@ class EstimateSource:
         """Simulated time that sample arrived, us."""
         self.quaternion = np.array([1.0, 0.0, 0.0, 0.0])
         """Attitude (w, x, y, z), body FRD to NED, of what flies: for ATTITUDE_QUATERNION."""
-        self._position_was_valid = False
+        self.gnss_checks_passed = False
+        """The estimator has converged on the receiver's fix since it last had one: GPS is usable.
+        Cleared only when the receiver loses its fix, not when another sensor fails."""
         self._events: list[tuple[int, str]] = []
 
     @property
@@ -119,6 +121,10 @@ class EstimateSource:
         bits = self.health.update(t_us, frame.sensors, frame.gps)
         # The filter sees only what the health monitor trusts (the raw vector stays for telemetry).
         est = self.ekf.step(t_us, mask_unhealthy(frame.sensors, bits), frame.gps)
+        if not bits & GPS.bit:
+            self.gnss_checks_passed = False
+        elif self.ekf.status.converged:
+            self.gnss_checks_passed = True
         if self.source == SOURCE_TRUTH:
             self.quaternion = np.asarray(frame.truth[TRUTH_Q:TRUTH_Q + 4], dtype=float)
             return self._truth_estimate(frame, self.g)

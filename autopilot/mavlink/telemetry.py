@@ -80,6 +80,7 @@ class NavView(Protocol):
     health: Any
     flies_on_truth: bool
     position_valid: bool
+    gnss_checks_passed: bool
 
     @property
     def status(self) -> Any: ...
@@ -448,9 +449,9 @@ class Telemetry:
             return health | (_GPS if self.flight.home is not None else 0) | (_PREARM if ready else 0)
         status = nav.status
         bits = nav.health.bits
-        if not (nav.flies_on_truth or status.converged):
-            # As PX4 reports it: the GPS is healthy once the estimator's GNSS checks pass and it has a
-            # global position (MAVSDK's is_global_position_ok, on which its examples arm).
+        if not (nav.flies_on_truth or nav.gnss_checks_passed):
+            # As PX4 reports it: the GPS is healthy once the estimator's GNSS checks have passed and it
+            # has a global position (MAVSDK's is_global_position_ok, on which its examples arm).
             bits &= ~_GPS
         health |= bits
         if nav.flies_on_truth or status.attitude_valid:

@@ -48,6 +48,21 @@ def wrap_pi(angle: float) -> float:
     return a - math.pi
 
 
+@njit(cache=True)
+def rotation_from_quaternion(w: float, x: float, y: float, z: float, R: np.ndarray) -> None:
+    """R (3 x 3, filled in place) of the unit quaternion (w, x, y, z): the rotation it describes, in
+    whichever frame pair the quaternion relates (the model's body -> model frame, or FRD -> NED)."""
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
 def euler_ned_from_model(eta) -> tuple[float, float, float]:
     """(roll, pitch, yaw) of MAVLink's ATTITUDE from the paper's (phi, theta, psi)."""
     phi, theta, psi = eta

@@ -337,7 +337,10 @@ class VehicleProcesses:
                 warmup.mark_warm()
             # The autopilot owns the SIM_* parameters and sends them all to the simulator when the
             # link comes up, SIM_SPEEDUP included, which would replace the simulator's --speedup.
-            self.gcs.set_param("SIM_SPEEDUP", self.speedup)
+            # Retried for as long as a start may take: the autopilot compiles the estimator's kernels
+            # on its first state after an install or an update, and answers nothing meanwhile.
+            self.gcs.set_param("SIM_SPEEDUP", self.speedup, timeout_wall=2.0,
+                               retries=max(3, int(self.ready_timeout / 2.0)))
         except BaseException as exc:
             self._failed = True
             self.stop()

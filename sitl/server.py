@@ -37,7 +37,7 @@ from quadcore.model import dynamics as dyn
 from quadcore.wire import sim_layout as L
 from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
 from quadcore.model.equations import euler_from_rotation, rotation_matrix, w_eta
-from quadcore.frames import DEFAULT_HOME, GeoOrigin
+from quadcore.frames import DEFAULT_HOME, GeoOrigin, rotation_from_quaternion
 from quadcore.wire.simlink import (
     SITL_BASE_PORT,
     SITL_COMPONENT_ID,
@@ -95,15 +95,7 @@ def _observe(x, xdot, form, g, truth, eta, R):
     """
     if form == 0:
         qw, qx, qy, qz = x[dyn.QQ], x[dyn.QQ + 1], x[dyn.QQ + 2], x[dyn.QQ + 3]
-        R[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
-        R[0, 1] = 2.0 * (qx * qy - qw * qz)
-        R[0, 2] = 2.0 * (qx * qz + qw * qy)
-        R[1, 0] = 2.0 * (qx * qy + qw * qz)
-        R[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
-        R[1, 2] = 2.0 * (qy * qz - qw * qx)
-        R[2, 0] = 2.0 * (qx * qz - qw * qy)
-        R[2, 1] = 2.0 * (qy * qz + qw * qx)
-        R[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+        rotation_from_quaternion(qw, qx, qy, qz, R)
         phi, theta, psi = euler_from_rotation(R)
         p, q, r = x[dyn.QNU], x[dyn.QNU + 1], x[dyn.QNU + 2]
         norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)

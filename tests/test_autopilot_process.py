@@ -668,6 +668,9 @@ def test_autopilot_version_and_other_requests(vehicle):
         (ver,) = [m for m in seen if m.get_type() == "AUTOPILOT_VERSION"]
         assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
         assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        # Fence and rally lists are served: QGC's Plan view shows their tabs on these bits.
+        assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+        assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
         assert ver.flight_sw_version == 0x010F0000 and ver.uid != 0
     ack, seen = vehicle.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack.result == 0 and any(m.get_type() == "HOME_POSITION" for m in seen)

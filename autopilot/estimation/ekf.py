@@ -94,7 +94,7 @@ from autopilot.estimation.status import (
     MAV_SEVERITY_WARNING,
     EstimatorStatus,
 )
-from quadcore.frames import GeoOrigin
+from quadcore.frames import GeoOrigin, rotation_from_quaternion
 from quadcore.geomag import declination_deg
 from quadcore.wire.sim_layout import (
     FIELD_ACC,
@@ -231,17 +231,8 @@ def _qnormalize(q):
 @njit(cache=True, error_model="numpy")
 def _rot(q):
     """Rotation matrix body -> NED of q."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
     R = np.empty((3, 3))
-    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
-    R[0, 1] = 2.0 * (x * y - w * z)
-    R[0, 2] = 2.0 * (x * z + w * y)
-    R[1, 0] = 2.0 * (x * y + w * z)
-    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
-    R[1, 2] = 2.0 * (y * z - w * x)
-    R[2, 0] = 2.0 * (x * z - w * y)
-    R[2, 1] = 2.0 * (y * z + w * x)
-    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    rotation_from_quaternion(q[0], q[1], q[2], q[3], R)
     return R
 
 

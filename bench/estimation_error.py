@@ -31,7 +31,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from quadsim.gcs import GroundStation
-from quadsim.launcher import VehicleProcesses, VehicleStartError
+from quadsim.launcher import VehicleProcesses
 
 ROOT = Path(__file__).resolve().parent.parent
 SQUARE = ROOT / "missions" / "square.txt"
@@ -366,13 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.repeat):
             seed = args.seed + i
             for k, (name, run) in enumerate(flights.items()):
-                try:
-                    flight, err = run(Path(tmp) / f"{k}-{seed}", seed)
-                except VehicleStartError as exc:
-                    # Once: a start fails when the flight code recompiles meanwhile (an edited source
-                    # tree) and the autopilot misses the launcher's first parameter exchange.
-                    print(f"  {name}, seed {seed}: start failed ({exc}); trying again", file=sys.stderr, flush=True)
-                    flight, err = run(Path(tmp) / f"{k}-{seed}-again", seed)
+                flight, err = run(Path(tmp) / f"{k}-{seed}", seed)
                 rows[name].append(err)
                 print(f"  {name}, seed {seed}: {err.samples} steps over {flight.window[1] - flight.window[0]:.1f} s sim "
                       f"({flight.wall_s:.1f} s wall): horizontal {err.horizontal_m:.3f} m, vertical {err.vertical_m:.3f} m, "

@@ -218,10 +218,17 @@ def bench_campaign() -> None:
     print(f"{flown:.0f} simulated flight-seconds in {wall:.1f} wall-seconds: {flown / wall:.1f} flight-s per wall-s (vehicle start-up included)")
 
 
+def bench_estimation_error() -> None:
+    """The estimator's RMS error against the simulator's truth in hover and over the square (bench/estimation_error.py)."""
+    print("## estimation error: EKF against the simulator's truth, default sensor noise (seeds 7-9, medians)")
+    subprocess.run([sys.executable, str(ROOT / "bench" / "estimation_error.py"), "--repeat", "3"], check=True, cwd=ROOT)
+
+
 BENCHES = {
     "physics": bench_physics,
     "floor": bench_floor,
     "estimator": bench_estimator,
+    "estimation_error": bench_estimation_error,
     "lockstep": bench_lockstep,
     "campaign": bench_campaign,
     "reproduce": bench_reproduce,

@@ -63,13 +63,15 @@ def test_control_does_not_import_trajectory() -> None:
     assert not crossings, "\n".join(crossings)
 
 
+OUTSIDE = ".." + "/shared"  # spelled in two pieces so that this file does not match itself
+
+
 def test_no_reference_outside_the_repository() -> None:
-    """A clone is complete: no file of the project points at ../shared."""
+    """A clone is complete: no file of the project points at the steering folder beside it."""
     offenders = [
         str(p.relative_to(ROOT))
         for pattern in ("*.py", "*.md", "*.toml", "Makefile")
         for p in ROOT.rglob(pattern)
-        if ".venv" not in p.parts and "out" not in p.parts and "../shared" in p.read_text(errors="replace")
-        and p.name != "test_layering.py"
+        if ".venv" not in p.parts and "out" not in p.parts and OUTSIDE in p.read_text(errors="replace")
     ]
     assert not offenders, offenders

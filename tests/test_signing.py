@@ -18,13 +18,11 @@ import hashlib
 import os
 import re
 import selectors
-import shutil
 import signal
 import socket
 import stat
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -45,6 +43,7 @@ from autopilot.mavlink.signing import (
     wall_ticks,
 )
 from autopilot.storage import StateDir
+from tests.test_clients import MavProxy
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -586,68 +585,6 @@ def test_signing_end_to_end_with_pymavlink(tmp_path):
             if g is not None:
                 g.close()
         v.close()
-
-
-class MavProxy:
-    """MAVProxy run interactively, fed commands through its stdin (as tests/test_clients.py does)."""
-
-    def __init__(self, port: int, workdir: Path) -> None:
-        exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
-        if exe is None:
-            pytest.skip("mavproxy.py not installed")
-        env = dict(os.environ, PYTHONUNBUFFERED="1", HOME=str(workdir))
-        self.lines: list[str] = []
-        self._cond = threading.Condition()
-        self.proc = subprocess.Popen([sys.executable, "-u", exe, f"--master=udpin:127.0.0.1:{port}", "--no-state"],
-                                     cwd=workdir, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1)  # fmt: skip
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._cond:
-                self.lines.append(line.rstrip("\n"))
-                self._cond.notify_all()
-
-    def send(self, command: str) -> int:
-        with self._cond:
-            mark = len(self.lines)
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-        return mark
-
-    def expect(self, pattern: str, timeout: float, since: int = 0) -> re.Match:
-        rx = re.compile(pattern)
-        end = time.monotonic() + timeout
-        with self._cond:
-            i = since
-            while True:
-                while i < len(self.lines):
-                    if m := rx.search(self.lines[i]):
-                        return m
-                    i += 1
-                if time.monotonic() > end:
-                    raise AssertionError(f"MAVProxy printed no {pattern!r}\n" + "\n".join(self.lines[-30:]))
-                self._cond.wait(0.25)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                assert self.proc.stdin is not None
-                self.proc.stdin.close()
-                self.proc.wait(5.0)
-            except (OSError, ValueError, subprocess.TimeoutExpired):
-                pass
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
 
 
 @pytest.mark.timeout(300)

@@ -262,9 +262,15 @@ class SimLink:
                     self._on_origin(origin)
         elif kind == "PARAM_VALUE":
             name = param_name(msg.param_id)
+            value = float(msg.param_value)
+            pending = self._pending.get(name)
+            if pending is not None and _f32(pending[0]) != _f32(value):
+                # The answer to an earlier PARAM_SET of this name: the newer one is still on its way (a
+                # ground station set it twice, or reset it). Reporting this value would undo the newer.
+                return
             self._pending.pop(name, None)
             if self._on_param_value is not None:
-                self._on_param_value(name, float(msg.param_value))
+                self._on_param_value(name, value)
         elif kind == "COMMAND_ACK":
             if msg.command == mavlink.MAV_CMD_INJECT_FAILURE and msg.result != mavlink.MAV_RESULT_IN_PROGRESS:
                 if self._failures:
@@ -446,3 +452,8 @@ def truth_estimate(frame: SimFrame, g: float) -> Estimate:
     t_us = frame.t_us
     # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
     return _new_tuple(Estimate, (t_us * 1e-6, v[0:3], v[3:6], v[6:9], v[9:12], v[12:15], t_us))
+
+
+def _f32(x: float) -> float:
+    """x as the float32 a PARAM_VALUE carries."""
+    return float(np.float32(x))

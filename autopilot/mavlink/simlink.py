@@ -163,6 +163,7 @@ class SimLink:
         self._answered_usec = -1
         self._last_answer = b""
         self._pending: dict[str, tuple[float, float, int]] = {}  # name -> (value, sent at, tries)
+        self._superseded: dict[str, set[float]] = {}  # name -> values of PARAM_SETs a newer one replaced
         self._failures: deque[list] = deque()  # [unit, kind, instance, sent at, tries], the head in flight
         self.origin: GeoOrigin | None = None
         self.last_time_usec: int | None = None
@@ -264,11 +265,12 @@ class SimLink:
             name = param_name(msg.param_id)
             value = float(msg.param_value)
             pending = self._pending.get(name)
-            if pending is not None and _f32(pending[0]) != _f32(value):
+            if pending is not None and _f32(pending[0]) != _f32(value) and _f32(value) in self._superseded.get(name, ()):
                 # The answer to an earlier PARAM_SET of this name: the newer one is still on its way (a
                 # ground station set it twice, or reset it). Reporting this value would undo the newer.
                 return
             self._pending.pop(name, None)
+            self._superseded.pop(name, None)
             if self._on_param_value is not None:
                 self._on_param_value(name, value)
         elif kind == "COMMAND_ACK":
@@ -298,6 +300,9 @@ class SimLink:
 
     def relay_param(self, name: str, value: float) -> None:
         """Send one SIM_* parameter to the SITL (PARAM_SET, REAL32); re-sent until it answers."""
+        older = self._pending.get(name)
+        if older is not None:  # its answer may still come: it must not undo this one
+            self._superseded.setdefault(name, set()).add(_f32(older[0]))
         self._pending[name] = (float(value), self._clock(), 1)
         self._send_param_set(name, float(value))
 
@@ -382,6 +387,7 @@ class SimLink:
                     continue
                 if tries >= PARAM_MAX_TRIES:
                     del self._pending[name]
+                    self._superseded.pop(name, None)
                     log.warning("the simulator did not confirm %s = %g after %d tries", name, value, tries)
                     continue
                 self._pending[name] = (value, now, tries + 1)

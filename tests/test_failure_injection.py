@@ -245,8 +245,8 @@ def test_intermittent_drops_in_and_out(ground: VehicleProcesses, unit: int) -> N
     # Dropouts are announced when they outlast the unit's timeout (gyro 0.1 s, baro 0.5 s): with a
     # mean of 0.5 s off, about 9 of the gyro's ~10 dropouts in 10 s do, and 3.7 of the baro's
     # (e^-1 of them; when the chain starts depends on the step the command lands on).
-    assert changes >= 4
     least = 3 if unit == mavlink.FAILURE_UNIT_SENSOR_GYRO else 1
+    assert changes >= 2 * least  # each announced dropout clears the bit and sets it again
     assert failed >= least and recovered >= least
 
 

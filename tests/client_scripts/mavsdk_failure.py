@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import sys
 import time
 
@@ -29,32 +28,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureError, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
-_T0 = time.monotonic()
-
-
-def emit(event: str, **data: object) -> None:
-    """One machine-readable progress line for the test."""
-    print("@@ " + json.dumps({"event": event, "wall": round(time.monotonic() - _T0, 3), **data}), flush=True)
-
-
-class StepFailed(Exception):
-    def __init__(self, step: str, reason: str) -> None:
-        super().__init__(f"{step}: {reason}")
-        self.step = step
-        self.reason = reason
-
-
-async def poll(step: str, probe, timeout: float, period: float = 0.1):
-    """Call the coroutine function ``probe`` until it returns a truthy value; StepFailed after ``timeout`` s."""
-    end = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < end:
-        last = await probe()
-        if last:
-            return last
-        await asyncio.sleep(period)
-    raise StepFailed(step, f"not within {timeout:g} s (last value {last!r})")
+from mavsdk_common import StepFailed, emit, poll
 
 
 async def inject(failure: FailureAsync, unit: FailureUnit, kind: FailureType, instance: int) -> str:

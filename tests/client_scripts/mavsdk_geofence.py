@@ -11,20 +11,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import sys
 import time
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceAsync, GeofenceData, Point, Polygon
+from mavsdk_common import emit
 
 M_PER_DEG = 111_319.49
-_T0 = time.monotonic()
-
-
-def emit(event: str, **data: object) -> None:
-    print("@@ " + json.dumps({"event": event, "wall": round(time.monotonic() - _T0, 3), **data}), flush=True)
 
 
 def offset(lat: float, lon: float, north: float, east: float) -> Point:

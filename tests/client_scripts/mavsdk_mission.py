@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import sys
 import time
@@ -29,35 +28,10 @@ from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPla
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk_common import StepFailed, emit, poll
 
 EARTH_M_PER_DEG = 111_319.49
 """Metres per degree of latitude (WGS-84 equatorial radius * pi / 180); plenty for a 10 m square."""
-
-_T0 = time.monotonic()
-
-
-def emit(event: str, **data: object) -> None:
-    """One machine-readable progress line for the test."""
-    print("@@ " + json.dumps({"event": event, "wall": round(time.monotonic() - _T0, 3), **data}), flush=True)
-
-
-class StepFailed(Exception):
-    def __init__(self, step: str, reason: str) -> None:
-        super().__init__(f"{step}: {reason}")
-        self.step = step
-        self.reason = reason
-
-
-async def poll(step: str, probe, timeout: float, period: float = 0.1):
-    """Call the coroutine function ``probe`` until it returns a truthy value; StepFailed after ``timeout`` s."""
-    end = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < end:
-        last = await probe()
-        if last:
-            return last
-        await asyncio.sleep(period)
-    raise StepFailed(step, f"not within {timeout:g} s (last value {last!r})")
 
 
 def square_plan(lat: float, lon: float, side: float, alt: float) -> list[MissionItem]:

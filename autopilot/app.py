@@ -1,6 +1,6 @@
 """The autopilot process: the flight controller between the simulator link and the ground stations.
 
-One single-threaded loop waits (``selectors``) on the simulator socket and every ground-station
+One single-threaded loop waits (``Poller``: epoll) on the simulator socket and every ground-station
 socket. A state datagram from the SITL is served first and at once:
 
     estimate -> FlightController.step -> HIL_ACTUATOR_CONTROLS -> Telemetry.tick(sim time)
@@ -23,9 +23,9 @@ Time spent per control period is measured (``LoopStats``) and printed at exit.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
-import selectors
 import signal
 import socket
 import sys
@@ -44,6 +44,7 @@ from autopilot.mavlink.links import Endpoint, Link, LinkSet, default_endpoints, 
 from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
+from autopilot.mavlink.poller import Poller
 from autopilot.estimation.params import EKF2_PARAMS, EkfParams
 from autopilot.estimation.source import EstimateSource
 from autopilot.mavlink.simlink import SimLink, truth_estimate
@@ -187,11 +188,11 @@ class AutopilotApp:
         self.state = StateDir(config.state_path)
         self.store = ParamStore(self.state, sysid=self.sysid)
         self.flight = FlightController(self.store.flight_settings())
-        self.selector = selectors.DefaultSelector()
+        self.selector = Poller()
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
-        self.selector.register(self._wake_r, selectors.EVENT_READ, "wake")
+        self.selector.register(self._wake_r, data="wake")
         vehicle = self.flight.settings.vehicle
         self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate)
         self.battery = BatteryMonitor(self._battery_params())
@@ -208,7 +209,7 @@ class AutopilotApp:
             sim_params=self.store.sim_items, on_origin=self._set_home,
             on_param_value=self._sim_param_value, on_health=self._sim_health, on_failure_ack=self._failure_ack,
         )  # fmt: skip
-        self.selector.register(self.sim.fileno(), selectors.EVENT_READ, "sim")
+        self.selector.register(self.sim.fileno(), data="sim")
         try:
             self.links = LinkSet(open_links(config.links, self.sysid, COMPONENT_ID), self.selector)
         except BaseException:
@@ -411,18 +412,21 @@ class AutopilotApp:
         return 0
 
     def _loop(self) -> None:
-        select = self.selector.select
+        wait = self.selector.wait
         perf = time.perf_counter_ns
         stats = self.stats
         next_wall = 0.0
         load_t0, load_wait0 = time.monotonic(), 0
         stats.started, stats.cpu_started = time.perf_counter(), _cpu_seconds()
+        # Everything built so far lives as long as the process: out of the collector's way, so that a
+        # full collection does not walk numba's, numpy's and pymavlink's objects in the middle of a step.
+        gc.collect()
+        gc.freeze()
         while not self._stop:
             t0 = perf()
-            events = select(SELECT_TIMEOUT_S)
+            ready = wait(SELECT_TIMEOUT_S)
             stats.wait_ns += perf() - t0
-            for key, _ in events:
-                data = key.data
+            for fileobj, data in ready:
                 if data == "sim":
                     self._on_sim()
                 elif data == "wake":
@@ -431,7 +435,7 @@ class AutopilotApp:
                     except OSError:
                         pass
                 else:
-                    self._on_link(key.fileobj, data)
+                    self._on_link(fileobj, data)
             now = time.monotonic()
             if now >= next_wall:
                 next_wall = now + WALL_TICK_S

@@ -74,7 +74,8 @@ def bench_floor() -> None:
         _floor_run(f"both processes pinned to core {cores[0]} (as quad-sim runs a vehicle)", cores[0])
 
 
-def _floor_run(label: str, core: int | None) -> float:
+def _floor_run(label: str | None, core: int | None) -> float:
+    """Round trips per second / 250 of the bare pymavlink echo (printed unless ``label`` is None)."""
     from pymavlink.dialects.v20 import common as mavlink
 
     before = os.sched_getaffinity(0) if core is not None else None
@@ -99,7 +100,8 @@ def _floor_run(label: str, core: int | None) -> float:
 
         run(200)
         med, runs = _median_runs(run)
-        print(f"{label}: {med:,.0f} round trips/s (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz")
+        if label is not None:
+            print(f"{label}: {med:,.0f} round trips/s (median of {len(runs)}), i.e. {med / 250:.0f}x real time at 250 Hz")
         return med / 250.0
     finally:
         child.kill()
@@ -132,24 +134,51 @@ def bench_reproduce() -> None:
 
 
 def bench_lockstep() -> None:
-    """Two processes in lockstep (250 Hz control, 1 kHz physics) flying missions/square.txt as fast as they can."""
+    """Two processes in lockstep (250 Hz control, 1 kHz physics) flying missions/square.txt as fast as they can.
+
+    Each repeat measures the pinned floor and then the pair, back to back, so that their ratio
+    compares the two under the same load; the median of the ratios is the figure.
+    """
     from quadsim.fly import fly_mission
 
     print("## lockstep: SITL + autopilot flying the square mission at speed-up 0 (as fast as possible)")
-
-    def run() -> float:
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    rtfs: list[float] = []
+    ratios: list[float] = []
+    breakdowns: list[list[str]] = []
+    for _ in range(LOCKSTEP_REPEATS):
+        floor = _floor_run(None, cores[0]) if cores else None
         with tempfile.TemporaryDirectory() as tmp:
             s = fly_mission(ROOT / "missions" / "square.txt", speedup=0, out_dir=tmp, log=None, plot=False)
+            breakdowns.append(_per_step_lines(Path(tmp) / "logs"))
         if not s.completed:
             raise RuntimeError(f"the benchmark flight did not complete: {s.reason}")
-        return s.flight_time_s / s.flight_wall_s
+        rtf = s.flight_time_s / s.flight_wall_s
+        rtfs.append(rtf)
+        if floor is not None:
+            ratios.append(rtf / floor)
+            print(f"  floor {floor:.1f}x, lockstep {rtf:.1f}x: ratio {rtf / floor:.2f}")
+    print(f"real-time factor: {statistics.median(rtfs):.1f}x (median of {len(rtfs)}: {', '.join(f'{r:.1f}' for r in rtfs)})")
+    if ratios:
+        print(f"lockstep / floor (both pinned to core {cores[0]}, measured back to back): {statistics.median(ratios):.2f} "
+              f"(median of {len(ratios)}; sensors, estimator and telemetry on)")
+    median_run = sorted(range(len(rtfs)), key=rtfs.__getitem__)[len(rtfs) // 2]
+    print("per-step breakdown of the median run (each process's own counters, printed when it stops):")
+    for line in breakdowns[median_run]:
+        print(f"  {line}")
 
-    med, runs = _median_runs(run, 3)
-    print(f"real-time factor: {med:.1f}x (median of {len(runs)}: {', '.join(f'{r:.1f}' for r in runs)})")
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if cores:  # the floor in the same run, pinned as quad-sim pins the pair
-        floor = _floor_run(f"floor, both processes pinned to core {cores[0]}", cores[0])
-        print(f"lockstep / floor: {med / floor:.2f} (sensors, estimator and telemetry on)")
+
+LOCKSTEP_REPEATS = 5
+
+
+def _per_step_lines(log_dir: Path) -> list[str]:
+    """The stop summaries in which the simulator and the autopilot say where a control period went."""
+    lines = []
+    for log in sorted(log_dir.glob("*")):
+        for line in log.read_text(errors="replace").splitlines():
+            if line.startswith(("quad-sitl: stopped", "quad-autopilot: stopped")):
+                lines.append(line.strip())
+    return lines
 
 
 def bench_estimator() -> None:

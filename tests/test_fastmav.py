@@ -56,3 +56,27 @@ def test_crc_check_payload_restore_and_resequence():
     parsed = mavlink.MAVLink(None).parse_buffer(bytes(frame))
     assert parsed[0].get_seq() == 42 and parsed[0].get_type() == "ATTITUDE"
     assert crc16(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+
+
+def test_pack_is_pymavlink_pack_for_every_numeric_message_and_falls_back_for_the_rest():
+    # fastmav.pack frames the telemetry streams; it must give pymavlink's bytes for every message
+    # of the dialect it takes on (numbers and arrays), and leave strings and own packs to pymavlink.
+    from quadcore.wire import fastmav
+
+    tx = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
+    taken = 0
+    for k, cls in enumerate(mavlink.mavlink_map.values()):
+        if cls.__name__ == "MAVLink_bad_data" or not hasattr(cls, "ordered_fieldnames"):
+            continue
+        args = []
+        for name, ftype, n in zip(cls.fieldnames, cls.fieldtypes, [dict(zip(cls.ordered_fieldnames, cls.array_lengths))[f] for f in cls.fieldnames]):
+            value = (b"ab" if ftype == "char" else (k % 7 + 0.37 if ftype in ("float", "double") else k % 5 + 1))
+            args.append(value if ftype == "char" or not n else [value] * n)
+        msg = cls(*args)
+        tx.seq = k & 0xFF
+        expected = msg.pack(tx)
+        assert fastmav.pack(msg, tx) == expected, cls.__name__
+        taken += fastmav._PACKERS[cls] is not None
+    assert taken > 150  # most of the dialect takes the fast path
+    statustext = mavlink.MAVLink_statustext_message(4, b"hello", 0, 0)
+    assert fastmav._PACKERS.get(type(statustext), "unseen") is None  # char fields: pymavlink's pack

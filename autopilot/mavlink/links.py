@@ -38,9 +38,10 @@ from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.mavlink.poller import Watcher
 from autopilot.mavlink.signing import Signing, Verdict, setup_target_ok, statustext
 from quadcore.wire.ports import API_BASE_PORT, GCS_PORT
-from quadcore.wire.fastmav import IFLAG_SIGNED, MAGIC_V2, resequence
+from quadcore.wire.fastmav import IFLAG_SIGNED, MAGIC_V2, pack, resequence
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +212,7 @@ class Link:
 
     def send(self, msg) -> None:
         """Pack ``msg`` with this link's encoder (its next sequence number) and send it."""
-        buf = msg.pack(self.mav)
+        buf = pack(msg, self.mav)
         signing = self.signing
         if signing is not None and signing.active and buf[0] == MAGIC_V2:
             buf = signing.sign(buf, self.mav.seq, bytes((msg.crc_extra,)), self.link_id)
@@ -521,7 +522,7 @@ def open_link(endpoint: Endpoint | str, sysid: int, compid: int = 1) -> Link:
 class LinkSet:
     """All ground-station links of the vehicle, registered with the application's selector."""
 
-    def __init__(self, links: Iterable[Link], selector: selectors.BaseSelector) -> None:
+    def __init__(self, links: Iterable[Link], selector: Watcher) -> None:
         self.links = list(links)
         self._selector = selector
         self._registered: dict[socket.socket, Link] = {}
@@ -618,7 +619,7 @@ class LinkSet:
             self._broadcast_signed(msg, signing)
             return
         first = links[0]
-        buf = msg.pack(first.mav)
+        buf = pack(msg, first.mav)
         first.mav.seq = (first.mav.seq + 1) & 0xFF
         first.write(buf)
         if len(links) == 1:
@@ -641,7 +642,7 @@ class LinkSet:
         # re-sequenced: the message is packed once unsigned and each link's copy signed on its own
         # (its sequence number, link id and timestamp), which is also what patching the seq would cost.
         links = self.links
-        buf = msg.pack(links[0].mav)
+        buf = pack(msg, links[0].mav)
         if buf[0] != MAGIC_V2:  # pragma: no cover - the v20 dialect always frames MAVLink 2
             for link in links:
                 link.send(msg)

@@ -11,7 +11,9 @@ pymavlink.
 
 from __future__ import annotations
 
+import operator
 import struct
+from typing import Any, Callable
 
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
@@ -64,6 +66,53 @@ class Framer:
         return _MAGIC + body + crc16(self._extra, crc16(body)).to_bytes(2, "little")
 
 
+_Packer = tuple[Framer, Callable[[Any], tuple]]
+_PACKERS: dict[type, _Packer | None] = {}
+
+
+def pack(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
+    """``msg.pack(mav)``, bit for bit, framed here for an unsigned MAVLink 2 encoder (~3 us, not ~8).
+
+    Telemetry packs about a hundred messages per simulated second. Messages whose class packs
+    itself differently (char fields, a ``pack`` of its own, such as the extension-carrying ones of
+    the mission protocol) and signed or MAVLink 1 encoders go through pymavlink's ``pack``.
+    Unlike pymavlink's, the message keeps no copy of its frame (``get_msgbuf``): sent messages are
+    not read back.
+    """
+    cls = type(msg)
+    try:
+        packer = _PACKERS[cls]
+    except KeyError:
+        packer = _PACKERS[cls] = _packer_of(cls)
+    if packer is None or mav.signing.sign_outgoing or mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+        return msg.pack(mav)
+    framer, values = packer
+    return framer.frame(mav.seq, mav.srcSystem, mav.srcComponent, *values(msg))
+
+
+def _packer_of(cls: type) -> _Packer | None:
+    pack_fn = getattr(cls, "pack", None)
+    if getattr(pack_fn, "__module__", None) != mavlink.__name__ or "char" in getattr(cls, "fieldtypes", ["char"]):
+        return None  # a pack of its own, or strings (their raw bytes are kept apart): pymavlink's pack
+    names = list(cls.ordered_fieldnames)
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # aligned in wire order
+    if not any(lengths.get(n, 0) for n in names):
+        get = operator.attrgetter(*names)
+        return Framer(cls), (get if len(names) > 1 else (lambda m: (get(m),)))
+
+    def flat(m: Any) -> tuple:
+        out: list = []
+        for n in names:
+            v = getattr(m, n)
+            if lengths.get(n, 0):
+                out.extend(v)
+            else:
+                out.append(v)
+        return tuple(out)
+
+    return Framer(cls), flat
+
+
 def resequence(frame: bytearray, seq: int, crc_extra: bytes) -> None:
     """Give an unsigned MAVLink 2 frame another sequence number (and the CRC that goes with it)."""
     frame[4] = seq
@@ -87,4 +136,4 @@ def unpack_payload(data, start: int, length: int, unpacker: struct.Struct) -> tu
     return unpacker.unpack(bytes(data[start : start + length]) + bytes(size - length))
 
 
-__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]
+__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "pack", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]

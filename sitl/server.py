@@ -191,6 +191,21 @@ def _imu_over_period(prev, truth, period, g):
     prev[4:7] = truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
 
 
+@njit(cache=True, error_model="numpy")
+def _truth_of_period(x, xdot, form, g, truth, eta, R, prev, period, integrate):
+    """The period's TRUTH vector: _observe, then (integrate) the IMU's view of the period that ended.
+
+    One compiled call per period instead of two. ``integrate`` False (the first period, or the
+    same instant again): the instantaneous values stand, and prev starts from them.
+    """
+    _observe(x, xdot, form, g, truth, eta, R)
+    if integrate:
+        _imu_over_period(prev, truth, period, g)
+    else:
+        prev[0:4] = truth[0:4]
+        prev[4:7] = truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     """How one simulator process runs."""
@@ -286,6 +301,40 @@ class Counters:
                          f"{f.name} {getattr(self, f.name)}" for f in fields(self))  # fmt: skip
 
 
+@dataclass
+class PeriodStats:
+    """Where the simulator's time goes per control period (perf_counter ns, summed over ``steps``).
+
+    Sections are wall clock and include being preempted (on the pair's one core the autopilot may
+    run inside any of them); the process CPU time per step is what this process itself costs.
+    """
+
+    steps: int = 0
+    wait_ns: int = 0
+    """Blocked in the receive (waiting for the autopilot), including the receive itself."""
+    decode_ns: int = 0
+    """Decoding the datagram and dispatching its messages, up to the period's work."""
+    plant_ns: int = 0
+    """Scenario, environment, the model's RK4 steps and the battery's load."""
+    sensors_ns: int = 0
+    """The period's truth (observation, the IMU's integral), the sensors and the battery report."""
+    send_ns: int = 0
+    """Framing the period's datagram and sending it (and a heartbeat when due)."""
+    cpu_start_ns: int = 0
+    """Process CPU time at the first period."""
+
+    def summary(self) -> str:
+        n = max(self.steps, 1)
+        us = lambda ns: ns / n / 1000.0  # noqa: E731
+        busy = self.decode_ns + self.plant_ns + self.sensors_ns + self.send_ns
+        cpu = (time.process_time_ns() - self.cpu_start_ns) if self.steps else 0
+        return (
+            f"per period: decode {us(self.decode_ns):.1f} us, environment+model {us(self.plant_ns):.1f} us, "
+            f"sensors {us(self.sensors_ns):.1f} us, encode+send {us(self.send_ns):.1f} us "
+            f"(sum {us(busy):.1f} us), waiting {us(self.wait_ns):.1f} us; process CPU {us(cpu):.1f} us per period"
+        )
+
+
 
 class _TruthLog:
     """Ground truth at every control period: t, xi, eta, xi_dot, w (model frame), grown in place."""
@@ -326,6 +375,7 @@ class SimServer:
         self.config = config
         self.err = err if err is not None else sys.stderr
         self.counters = Counters()
+        self.stats = PeriodStats()
         base = params or VehicleParams()
         # One root of randomness; children in a fixed order: [environment, sensors]. New children go
         # last, so that the environment keeps the first one (and a seed its disturbance stream).
@@ -375,16 +425,17 @@ class SimServer:
         self._w_cmd = np.zeros(4)
         self._truth = np.zeros(L.TRUTH_SIZE)  # filled in place every period (the sensors read it, the codec frames it)
         self._imu_prev = np.zeros(7)  # attitude and velocity at the start of the period (_imu_over_period)
+        self._xdot = np.empty(self.model.x.size)  # the model's derivative, filled in place
         self._imu_prev_us = -1
         self._eta = np.zeros(3)
-        self._busy_ns = 0
+        self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
         self._R = np.eye(3)
         self._steps = 0
         self._time_usec = 0
         self._flight_start_us: int | None = None  # the first armed step: scenario time 0
         self._peer: tuple[str, int] | None = None
         self._state_datagram = b""
-        self._last_send_wall = 0.0
+        self._last_send_ns = 0  # perf_counter_ns of the last state sent
         self._stopping = False
         self._serving = False
         self._warnings_left = WARNING_BUDGET
@@ -459,34 +510,44 @@ class SimServer:
             except OSError as exc:
                 self._say(f"cannot write the log {self.config.log_path}: {exc}")
         self.counters.malformed = self.decoder.malformed
-        self.counters.period_us = self._busy_ns / max(self._steps, 1) / 1000.0
+        st = self.stats
+        self.counters.period_us = (st.decode_ns + st.plant_ns + st.sensors_ns + st.send_ns) / max(self._steps, 1) / 1000.0
         self.counters.ignored += self.decoder.ignored
         self._say(f"stopped at t = {self._time_usec / 1e6:.3f} s sim; {self.counters.summary()}")
+        if self._steps:
+            self._say(st.summary())
 
     def _loop(self) -> None:
         sock = self.sock
+        # One timeout for good, not one per datagram (settimeout and the arithmetic for it were a
+        # per-period cost): after any datagram, and when RESEND_INTERVAL_S passes in silence, the
+        # state is re-sent if RESEND_INTERVAL_S has gone by since it was last sent. A silent
+        # autopilot is so re-sent to every 0.5 to 1 s.
+        sock.settimeout(RESEND_INTERVAL_S)
         recv = sock.recvfrom
-        clock = time.perf_counter
+        clock = time.perf_counter_ns
+        stats = self.stats
+        resend_ns = int(RESEND_INTERVAL_S * 1e9)
         while not self._stopping:
-            if self._peer is None:
-                timeout = RESEND_INTERVAL_S  # nobody to talk to yet: wait, send nothing
-            else:
-                timeout = self._last_send_wall + RESEND_INTERVAL_S - clock()
-                if timeout <= 0.0:
-                    self.counters.resends += 1
-                    self._send_state(heartbeat=True)
-                    self._restart_pacing()  # the autopilot was away: no catching up afterwards
-                    continue
-            sock.settimeout(timeout)
+            t0 = clock()
             try:
                 data, addr = recv(65535)
             except TimeoutError:
-                continue
+                data = None
             except OSError:  # e.g. ICMP port unreachable from an earlier send to a vanished autopilot
                 continue
-            self._handle(data, addr)
+            t1 = clock()
+            stats.wait_ns += t1 - t0
+            if data is not None:
+                self._handle(data, addr, t1)
+            if self._peer is not None and clock() - self._last_send_ns >= resend_ns:
+                self.counters.resends += 1
+                self._send_state(heartbeat=True)
+                self._restart_pacing()  # the autopilot was away: no catching up afterwards
 
-    def _handle(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _handle(self, data: bytes, addr: tuple[str, int], t_recv: int = 0) -> None:
+        """One datagram from addr (received at perf_counter_ns t_recv, for the decode section)."""
+        self._t_mark = t_recv
         self.counters.datagrams += 1
         ignored = self.decoder.ignored
         msgs = self.decoder.decode(data)
@@ -535,7 +596,13 @@ class SimServer:
 
     def _advance(self, w: np.ndarray, armed: bool = True) -> None:
         """One control period with rotor speed commands w (rad/s), then the new state out."""
-        t0 = time.perf_counter_ns()
+        clock, stats = time.perf_counter_ns, self.stats
+        t0 = clock()
+        if self._t_mark:  # called for a datagram just received (not, say, from a test directly)
+            stats.decode_ns += t0 - self._t_mark
+            self._t_mark = 0
+        if self._steps == 0:
+            stats.cpu_start_ns = time.process_time_ns()
         env, model = self.environment, self.model
         if self._flight_start_us is None and armed:
             self._flight_start_us = self._time_usec
@@ -552,19 +619,24 @@ class SimServer:
         self._batt_w3 += w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3
         self._batt_periods += 1
         self._steps += 1
-        self.counters.steps = self._steps
+        self.counters.steps = stats.steps = self._steps
         self._time_usec = self._steps * self._period_us
-        self._refresh_state()
+        t1 = clock()
+        stats.plant_ns += t1 - t0
+        sensors, gps, battery = self._sample()
+        t2 = clock()
+        stats.sensors_ns += t2 - t1
+        self._frame_state(sensors, gps, battery)
         changes = env.drain_param_changes()
         if changes:
             for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
                 self._send_param(name, value)
         if self._speedup > 0.0:
-            self._busy_ns += time.perf_counter_ns() - t0
-            self._pace()
-            t0 = time.perf_counter_ns()
+            t3 = clock()
+            self._pace()  # not work: left out of the sections
+            t2 += clock() - t3
         self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
-        self._busy_ns += time.perf_counter_ns() - t0
+        stats.send_ns += clock() - t2
 
     def _environment_step(self, t: float) -> None:
         """The scenario events due and the environment for the next period, at sim time t.
@@ -626,19 +698,25 @@ class SimServer:
         Called once per simulated period (and once at start): a re-sent state is the same datagram,
         so the sensors' random streams advance with simulated time only, never with the wall clock.
         """
+        self._frame_state(*self._sample())
+
+    def _sample(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The period's truth (into self._truth) and (HIL_SENSOR, HIL_GPS or None, BATT or None) vectors."""
         model = self.model
         # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
-        _observe(model.x, model.derivative(), self._form, self._g, self._truth, self._eta, self._R)
-        if self._imu_prev_us == self._time_usec - self._period_us:
-            _imu_over_period(self._imu_prev, self._truth, self._period_s, self._g)
-        else:  # the first period (or the same instant again): the instantaneous values
-            self._imu_prev[0:4] = self._truth[0:4]
-            self._imu_prev[4:7] = self._truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
+        integrate = self._imu_prev_us == self._time_usec - self._period_us  # else the first period (or the same instant again)
+        _truth_of_period(model.x, model.derivative(self._xdot), self._form, self._g, self._truth, self._eta, self._R,
+                         self._imu_prev, self._period_s, integrate)  # fmt: skip
         self._imu_prev_us = self._time_usec
         sensors, gps = self.sensors.sample(self._time_usec, self._truth)
         battery = self._battery_report() if self._steps % self._batt_every == 0 else None
+        return sensors, gps, battery
+
+    def _frame_state(self, sensors: np.ndarray, gps: np.ndarray | None, battery: np.ndarray | None) -> None:
+        """The period's datagram (kept for re-sends) and the log row."""
         self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps, battery)
         if self._log is not None:
+            model = self.model
             self._log.append(self._time_usec / 1e6, model.x, self._eta, model.w)
 
     def _battery_report(self) -> np.ndarray:
@@ -684,7 +762,7 @@ class SimServer:
         if heartbeat:
             self._send(self.encoder.heartbeat_origin(self._time_usec, self.config.home))
         self._send(self._state_datagram)
-        self._last_send_wall = time.perf_counter()
+        self._last_send_ns = time.perf_counter_ns()
 
     # ------------------------------------------------------------------ pacing
 

@@ -111,6 +111,7 @@ def _derivative(kind, x, w, p, env, flags, wr, wd0, out):
 
 
 
+@njit(error_model="numpy", cache=True)
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of R = Rz(psi) Ry(theta) Rx(phi) (Eq. 3)."""
     c1, s1 = math.cos(psi / 2), math.sin(psi / 2)
@@ -124,6 +125,29 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
             s1 * c2 * c3 - c1 * s2 * s3,
         ]
     )
+
+
+@njit(error_model="numpy", cache=True)
+def _heading(kind, x):
+    """psi of the state x of formulation ``kind``, as ``QuadModel.eta[2]`` (compiled: the ground
+    contact asks for it every physics call while the vehicle is parked)."""
+    if kind != 0:
+        return x[dyn.EETA + 2]
+    w, qx, qy, qz = x[dyn.QQ], x[dyn.QQ + 1], x[dyn.QQ + 2], x[dyn.QQ + 3]
+    # atan2(R[1, 0], R[0, 0]) of rotation_from_quaternion's R (euler_from_rotation), the same operations.
+    return math.atan2(2 * (qx * qy + w * qz), 1 - 2 * (qy * qy + qz * qz))
+
+
+@njit(error_model="numpy", cache=True)
+def _settle(kind, x, px, py, psi):
+    """x put on the ground in place: at (px, py, 0), level with heading psi, at rest (as ``reset``)."""
+    x[:] = 0.0
+    x[0] = px
+    x[1] = py
+    if kind == 0:
+        x[dyn.QQ : dyn.QQ + 4] = quaternion_from_euler(0.0, 0.0, psi)
+    else:
+        x[dyn.EETA + 2] = psi  # zero rates are zero Euler-angle rates too (Eq. 4)
 
 
 def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
@@ -207,7 +231,8 @@ class QuadModel:
     def step(self, w_cmd, n: int = 1) -> None:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
-        resting = (self.x[0], self.x[1], self.eta[2]) if self.options.ground and self.on_ground else None
+        x = self.x
+        resting = (x[0], x[1], _heading(self._kind, x)) if self.options.ground and x[2] <= 0.0 else None
         ok = _advance(
             self._kind,
             self.x, self.w, w_in, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
@@ -241,12 +266,13 @@ class QuadModel:
         ``resting``: (x, y, psi) if it was already on the ground before the step; static friction
         then holds it where it was (wind or a push on a parked vehicle does not slide it along).
         """
-        if self.x[2] > 0.0:
+        x = self.x
+        if x[2] > 0.0:
             return
-        x, y, psi = resting if resting is not None else (self.x[0], self.x[1], self.eta[2])
-        steps, w_cmd = self.steps, self.w_cmd.copy()
-        self.reset(xi=(x, y, 0.0), eta=(0.0, 0.0, psi), w=self.w)
-        self.steps, self.t, self.w_cmd = steps, steps * self.dt, w_cmd
+        px, py, psi = resting if resting is not None else (x[0], x[1], _heading(self._kind, x))
+        # In place and compiled (what reset(xi=(px, py, 0), eta=(0, 0, psi)) does to x; rotor speeds,
+        # commands and time carry on): a parked vehicle comes here every physics call.
+        _settle(self._kind, x, px, py, psi)
 
     # The paper's quantities, whatever the internal representation.
 
@@ -283,9 +309,10 @@ class QuadModel:
         e = self.eta
         return w_eta_inv(e[0], e[1]) @ self.nu  # Eq. 4
 
-    def derivative(self) -> np.ndarray:
-        """dx/dt at the current state and rotor speeds."""
-        out = np.empty(self._n)
+    def derivative(self, out: np.ndarray | None = None) -> np.ndarray:
+        """dx/dt at the current state and rotor speeds (into ``out``, float64 of the state's size, if given)."""
+        if out is None:
+            out = np.empty(self._n)
         _derivative(self._kind, self.x, self.w, self._p, self.env, self.flags, self._wr_now, self._wd0, out)
         if self.on_ground and out[5] <= 0.0:
             out[3:6] = 0.0  # the ground's normal force and friction balance the net force

@@ -75,6 +75,16 @@ BLOCK = 250
 MAX_LAG_MS = SIM_PARAM_BY_NAME["SIM_GPS1_LAG_MS"].max
 """Longest latency the delay line holds, ms."""
 
+# Columns of the one block of a period's random numbers (each sensor's own generator fills its own
+# columns): the kernel reads one row of one array instead of five arrays' rows (five views and
+# five arguments a period).
+N_IMU = 0
+N_MAG = N_IMU + IMU_DRAWS
+N_BARO = N_MAG + MAG_DRAWS
+N_GPS = N_BARO + BARO_DRAWS
+N_FAULT = N_GPS + GPS_DRAWS
+N_SIZE = N_FAULT + FAULT_DRAWS
+
 
 def _value(values: Mapping[str, float], name: str) -> float:
     v = values.get(name)
@@ -144,10 +154,17 @@ class SensorParams:
 
 
 @njit(cache=True, error_model="numpy")
-def _sample_kernel(truth, k, dt, home_alt, imu_p, imu_s, imu_n, field_ned, mag_rnd, mag_n,
-                   baro_p, baro_s, baro_n, gps_z, gps_n, gps_phi, ring, modes, on, fault_u, p_flip,
-                   stuck, stuck_valid, out):
-    """One period of every sensor: writes the HIL_SENSOR vector into out, advances the states in place."""
+def _sample_kernel(truth, k, dt, home_alt, imu_p, imu_s, field_ned, mag_rnd, baro_p, baro_s, gps_z, gps_phi,
+                   ring, modes, on, p_flip, stuck, stuck_valid, noise, out):
+    """One period of every sensor: writes the HIL_SENSOR vector into out, advances the states in place.
+
+    noise: the period's random numbers (N_* columns).
+    """
+    imu_n = noise[N_IMU:N_MAG]
+    mag_n = noise[N_MAG:N_BARO]
+    baro_n = noise[N_BARO:N_GPS]
+    gps_n = noise[N_GPS:N_FAULT]
+    fault_u = noise[N_FAULT:N_SIZE]
     new_imu, acc, gyr = imu_step(imu_s, truth[TRUTH_SF:TRUTH_SF + 3], truth[TRUTH_RATE:TRUTH_RATE + 3],
                                  imu_p, imu_n, dt)
     imu_s[:] = new_imu
@@ -203,6 +220,9 @@ class SensorSuite:
         self._gps_last_good: np.ndarray | None = None
         self._k = 0
         self._next_gps_us = 0
+        self._noise_blk = np.empty((BLOCK, N_SIZE))
+        self._home_alt = float(home.alt)
+        self._gps_faulted = False  # a GPS failure was injected and the next sample has not seen it yet
         self.set_params(params)
 
     # ------------------------------------------------------------ parameters and faults
@@ -237,6 +257,7 @@ class SensorSuite:
             return
         self._modes[unit] = kind
         if unit == FAILURE_UNIT_SENSOR_GPS:
+            self._gps_faulted = True  # the next sample looks at it even without a fix due
             self._gps_onset_us = None  # WRONG / GARBAGE start at the next sample
             if kind == FAILURE_TYPE_OK:
                 self._gps_blackout_s = 0.0
@@ -252,30 +273,34 @@ class SensorSuite:
         Returns (HIL_SENSOR vector float64[SENSOR_SIZE], HIL_GPS vector float64[GPS_SIZE] or None
         on the periods without a fix message). Call once per control period, in order.
         """
-        i = self._k % BLOCK
+        k = self._k
+        i = k % BLOCK
+        blk = self._noise_blk
         if i == 0:
-            self._imu_blk = self._rng_imu.standard_normal((BLOCK, IMU_DRAWS))
-            self._mag_blk = self._rng_mag.standard_normal((BLOCK, MAG_DRAWS))
-            self._baro_blk = self._rng_baro.standard_normal((BLOCK, BARO_DRAWS))
-            self._gps_blk = self._rng_gps.standard_normal((BLOCK, GPS_DRAWS))
-            self._fault_blk = self._rng_fault.random((BLOCK, FAULT_DRAWS))
+            blk[:, N_IMU:N_MAG] = self._rng_imu.standard_normal((BLOCK, IMU_DRAWS))
+            blk[:, N_MAG:N_BARO] = self._rng_mag.standard_normal((BLOCK, MAG_DRAWS))
+            blk[:, N_BARO:N_GPS] = self._rng_baro.standard_normal((BLOCK, BARO_DRAWS))
+            blk[:, N_GPS:N_FAULT] = self._rng_gps.standard_normal((BLOCK, GPS_DRAWS))
+            blk[:, N_FAULT:N_SIZE] = self._rng_fault.random((BLOCK, FAULT_DRAWS))
         if truth.shape != (TRUTH_SIZE,):
             raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
-        out = np.empty(SENSOR_SIZE)
-        k = self._k
-        gps_n = self._gps_blk[i]
-        fault_u = self._fault_blk[i]
-        _sample_kernel(truth, k, self._dt, self.home.alt, self._imu_p, self._imu_s, self._imu_blk[i],
-                       self._field, self._mag_rnd, self._mag_blk[i], self._baro_p, self._baro_s,
-                       self._baro_blk[i], self._gps_z, gps_n, self._gps_phi, self._ring, self._modes,
-                       self._on, fault_u, self._p_flip, self._stuck, self._stuck_valid, out)
+        out = np.empty(SENSOR_SIZE)  # new each period: the caller may keep it
+        noise = blk[i]
+        _sample_kernel(truth, k, self._dt, self._home_alt, self._imu_p, self._imu_s, self._field, self._mag_rnd,
+                       self._baro_p, self._baro_s, self._gps_z, self._gps_phi, self._ring, self._modes, self._on,
+                       self._p_flip, self._stuck, self._stuck_valid, noise, out)  # fmt: skip
         self._k = k + 1
+        if t_us < self._next_gps_us and not self._gps_faulted:
+            return out, None  # the common period: no fix due, no GPS fault to start
         gps_mode = int(self._modes[FAILURE_UNIT_SENSOR_GPS])
+        fault_u = noise[N_FAULT:N_SIZE]
         if self._gps_onset_us is None and gps_mode in (FAILURE_TYPE_WRONG, FAILURE_TYPE_GARBAGE):
             self._gps_onset_us = t_us
             self._gps_blackout_s = garbage_blackout_s(fault_u)
+        self._gps_faulted = False  # its onset is taken (or it needs none)
         if t_us < self._next_gps_us:
             return out, None
+        gps_n = noise[N_GPS:N_FAULT]
         interval = self._gps_interval_us
         self._next_gps_us = (t_us // interval + 1) * interval
         j = (k - self._lag_n) % self._ring.shape[0] if k >= self._lag_n else 0

@@ -294,7 +294,8 @@ class Counters:
     ignored: int = 0
     send_errors: int = 0
     period_us: float = 0.0
-    """Mean wall time of one period's work (environment, plant, truth, sensors, framing, send), us."""
+    """Mean wall time of one period's work (decode, environment, plant, truth, sensors, framing, send), us;
+    ``PeriodStats`` has the parts."""
 
     def summary(self) -> str:
         return ", ".join(f"{f.name} {getattr(self, f.name):.2f}" if f.name == "period_us" else
@@ -513,9 +514,10 @@ class SimServer:
         st = self.stats
         self.counters.period_us = (st.decode_ns + st.plant_ns + st.sensors_ns + st.send_ns) / max(self._steps, 1) / 1000.0
         self.counters.ignored += self.decoder.ignored
-        self._say(f"stopped at t = {self._time_usec / 1e6:.3f} s sim; {self.counters.summary()}")
         if self._steps:
             self._say(st.summary())
+        # Last: tools and tests read the counters from the final line.
+        self._say(f"stopped at t = {self._time_usec / 1e6:.3f} s sim; {self.counters.summary()}")
 
     def _loop(self) -> None:
         sock = self.sock

@@ -13,7 +13,9 @@ the paper's body axes.
 Randomness: one ``numpy.random.Generator`` (the one passed in) and a fixed number of draws per
 step (``DRAWS_PER_STEP``), whatever the parameters, so a run is a function of its seed and its
 parameter history, and changing one disturbance (say the random force) leaves the turbulence
-sample path of the same seed unchanged.
+sample path of the same seed unchanged. The draws are made ``BLOCK`` steps at a time (one call
+instead of one per step); a Generator fills a block in the order of the per-step draws, so the
+numbers are the same, only the generator runs ahead by up to a block.
 
 Design choices (documented here so scripts can rely on them):
 
@@ -66,6 +68,8 @@ _ROTOR_PARAMS = frozenset({"SIM_ENGINE_FAIL", "SIM_ENGINE_MUL"})
 
 DRAWS_PER_STEP = 7
 """Standard normals each step consumes: 1 (u turbulence) + 2 (v) + 2 (w) + 2 (random force)."""
+BLOCK = 250
+"""Steps of random numbers drawn at a time (one second at 250 Hz)."""
 
 H_MIN = 10.0 * FT
 """Lowest height used for the turbulence scales, m: MIL-F-8785C's low-altitude model starts at 10 ft."""
@@ -198,7 +202,12 @@ def _turbulence_step(s, noise, xi, xi_dot, alt0, mean_x, mean_y, mean_z, dt, sig
     the step's standard normals (turbulence uses the first five); xi, xi_dot: position and
     velocity, model frame; alt0: height of the model origin above the ground, m; mean_*: mean
     wind, m/s; (ex, ey): unit vector the wind blows toward (the u axis). Returns (turbulence x,
-    y, z in m/s, T_u, T_w, V). See ``Environment._turbulence`` for the model.
+    y, z in m/s, T_u, T_w, V).
+
+    Axes per MIL-F-8785C low altitude: u along the horizontal mean wind (the direction
+    SIM_WIND_DIR blows toward, even at zero speed, so a wind-speed ramp does not rotate the
+    field), v horizontal across it, w vertical. Time scales T = L / V, V the airspeed relative to
+    the mean wind (clamped to V_MIN), L from the height above ground.
     """
     L_u, L_w, ratio = dryden_scales(xi[2] + alt0)
     rx, ry, rz = xi_dot[0] - mean_x, xi_dot[1] - mean_y, xi_dot[2] - mean_z
@@ -215,6 +224,55 @@ def _turbulence_step(s, noise, xi, xi_dot, alt0, mean_x, mean_y, mean_z, dt, sig
     s[TURB_V1], s[TURB_V2] = _advance_second_order(s[TURB_V1], s[TURB_V2], h_u, noise[1], noise[2])  # L_v = L_u
     s[TURB_W1], s[TURB_W2] = _advance_second_order(s[TURB_W1], s[TURB_W2], h_w, noise[3], noise[4])
     return tx, ty, tz, T_u, T_w, V
+
+
+# The step's inputs the kernel reads (``Environment._k``): parameters, written when they change, and
+# the timed events' means, written only while a gust, push or twist runs (zero otherwise).
+K_ALT0, K_SIGMA_U, K_EX, K_EY, K_STEADY, K_GUST, K_PUSH, K_TWIST, K_SIGMA_F, K_FRND, K_MUL = (
+    0, 1, 2, 3, 4, 7, 10, 13, 16, 17, 19)
+K_SIZE = 23
+# The step's parts (``Environment.last_components``), written by the kernel.
+C_STEADY, C_GUST, C_TURB, C_PUSH, C_RND, C_TWIST, C_SCALES = 0, 3, 6, 9, 12, 15, 18
+C_SIZE = 21
+
+
+@njit(cache=True, error_model="numpy")
+def _env_step(s, noise_blk, row, random, xi, xi_dot, dt, k, out, parts):
+    """The environment (E_* layout) into out and its parts into parts: one compiled call a step.
+
+    s: the Dryden filter states (advanced in place when ``random``); noise_blk[row]: the step's
+    standard normals; k: the K_* inputs. The same operations in the same order as the Python
+    this replaced (mean = steady + gust, wind = mean + turbulence, force = push + random force),
+    so the results are bit for bit the same.
+    """
+    mx = k[K_STEADY] + k[K_GUST]
+    my = k[K_STEADY + 1] + k[K_GUST + 1]
+    mz = k[K_STEADY + 2] + k[K_GUST + 2]
+    if random:
+        tx, ty, tz, T_u, T_w, V = _turbulence_step(s, noise_blk[row], xi, xi_dot, k[K_ALT0], mx, my, mz, dt,
+                                                   k[K_SIGMA_U], k[K_EX], k[K_EY])  # fmt: skip
+    else:
+        tx, ty, tz, T_u, T_w, V = 0.0, 0.0, 0.0, math.inf, math.inf, 0.0
+    sigma_f = k[K_SIGMA_F]
+    rx, ry, rz = sigma_f * k[K_FRND], sigma_f * k[K_FRND + 1], 0.0
+    out[0] = mx + tx
+    out[1] = my + ty
+    out[2] = mz + tz
+    out[3] = k[K_PUSH] + rx
+    out[4] = k[K_PUSH + 1] + ry
+    out[5] = k[K_PUSH + 2] + rz
+    for i in range(3):
+        out[6 + i] = k[K_TWIST + i]
+    for i in range(4):
+        out[9 + i] = k[K_MUL + i]
+    for i in range(3):
+        parts[C_STEADY + i] = k[K_STEADY + i]
+        parts[C_GUST + i] = k[K_GUST + i]
+        parts[C_PUSH + i] = k[K_PUSH + i]
+        parts[C_TWIST + i] = k[K_TWIST + i]
+    parts[C_TURB], parts[C_TURB + 1], parts[C_TURB + 2] = tx, ty, tz
+    parts[C_RND], parts[C_RND + 1], parts[C_RND + 2] = rx, ry, rz
+    parts[C_SCALES], parts[C_SCALES + 1], parts[C_SCALES + 2] = T_u, T_w, V
 
 
 class _DrydenComponent:
@@ -316,23 +374,29 @@ class Environment:
         u, v = _DrydenComponent(False, n[0], 0.0), _DrydenComponent(True, n[1], n[2])
         w = _DrydenComponent(True, n[3], n[4])
         self._turb = np.array([u.x1, v.x1, v.x2, w.x1, w.x2])  # TURB_* layout, advanced by _turbulence_step
-        self._noise = np.empty(DRAWS_PER_STEP)  # each step's draws, filled in place
+        self._noise_blk = np.empty((BLOCK, DRAWS_PER_STEP))  # BLOCK steps' draws, row _row is the next step's
+        self._row = BLOCK  # none drawn yet
+        self._k = np.zeros(K_SIZE)  # the kernel's inputs (K_* layout)
+        self._k[K_ALT0] = self._origin_alt_agl
+        self._parts = np.zeros(C_SIZE)  # the last step's parts (C_* layout)
         # Load the compiled kernel now (~0.2 s from Numba's cache) rather than in the first step; throwaway inputs.
-        _turbulence_step(self._turb.copy(), np.zeros(DRAWS_PER_STEP), np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0, 0.0,
-                         1.0, 0.0, 1.0, 0.0)  # fmt: skip
-        self._force_rnd = (0.0, 0.0)  # unit-variance sample, scaled by SIM_FORCE_RND when used
+        _env_step(self._turb.copy(), self._noise_blk, 0, True, np.zeros(3), np.zeros(3), 1.0, np.ones(K_SIZE),
+                  np.empty(ENV_SIZE), np.empty(C_SIZE))  # fmt: skip
         self._force_next = 0.0  # sim time of the next resample
         self._flight_start: float | None = 0.0 if random_from_start else None  # when the random disturbances start
         self._shove: _Window | None = None
         self._twist: _Window | None = None
         self._gust_start: float | None = None  # a scheduled gust not yet begun
         self._gust: _Gust | None = None  # the running gust
+        self._timed = False  # a gust, push or twist is pending or running, or its means are in _k (_timed_events)
         self._plant = base_params
         self._plant_version = 0
-        self._last: tuple | None = None  # raw parts of the last step, turned into EnvComponents on demand
+        self._last_t: float | None = None  # start of the last step (its parts are in _parts)
         # Functions of the parameters alone, derived when a parameter changes instead of every step.
         self._update_wind()
         self._update_rotors()
+        self._k[K_SIGMA_U] = self._values["SIM_WIND_TURB"]
+        self._k[K_SIGMA_F] = self._values["SIM_FORCE_RND"]
 
     # ------------------------------------------------------------------ parameters
 
@@ -356,7 +420,13 @@ class Environment:
         elif name == "SIM_FORCE_TC":
             self._force_next = min(self._force_next, self._now)  # resample now on the new time grid
         self._values[name] = v
-        if name in _WIND_PARAMS:
+        if d.trigger:
+            self._timed = True  # a gust, push or twist to start (or cancel): the step looks at them
+        if name == "SIM_WIND_TURB":
+            self._k[K_SIGMA_U] = v
+        elif name == "SIM_FORCE_RND":
+            self._k[K_SIGMA_F] = v
+        elif name in _WIND_PARAMS:
             self._update_wind()
         elif name in _ROTOR_PARAMS:
             self._update_rotors()
@@ -394,14 +464,16 @@ class Environment:
 
     def _update_wind(self) -> None:
         v = self._values
-        self._steady = _wind_tuple(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"], v["SIM_WIND_DIR_Z"])
+        k = self._k
+        k[K_STEADY : K_STEADY + 3] = _wind_tuple(v["SIM_WIND_SPD"], v["SIM_WIND_DIR"], v["SIM_WIND_DIR_Z"])
         d = math.radians(v["SIM_WIND_DIR"])
-        # Unit vector the wind blows toward, model frame (x N, y W): the turbulence u axis (see _turbulence).
-        self._wind_axis = (-math.cos(d), math.sin(d))
+        # Unit vector the wind blows toward, model frame (x N, y W): the turbulence u axis (see _turbulence_step).
+        # The lateral axis is 90 deg left of it; L_v = L_u (MIL-F-8785C).
+        k[K_EX], k[K_EY] = -math.cos(d), math.sin(d)
 
     def _update_rotors(self) -> None:
         mask, mul = int(self._values["SIM_ENGINE_FAIL"]), self._values["SIM_ENGINE_MUL"]
-        self._rotor_mul = tuple(mul if mask & (1 << i) else 1.0 for i in range(4))
+        self._k[K_MUL : K_MUL + 4] = [mul if mask & (1 << i) else 1.0 for i in range(4)]
 
     # ------------------------------------------------------------------ plant
 
@@ -442,11 +514,13 @@ class Environment:
     @property
     def last_components(self) -> EnvComponents | None:
         """The parts of the last step's environment, or None before the first step."""
-        if self._last is None:
+        if self._last_t is None:
             return None
-        t, steady, gust, turb, push, rnd, twist, scales = self._last
-        arr = np.array
-        return EnvComponents(t, arr(steady), arr(gust), arr(turb), arr(push), arr(rnd), arr(twist), scales)
+        c = self._parts
+        part = lambda at: c[at : at + 3].copy()  # noqa: E731 - a local shorthand
+        scales = (float(c[C_SCALES]), float(c[C_SCALES + 1]), float(c[C_SCALES + 2]))
+        return EnvComponents(self._last_t, part(C_STEADY), part(C_GUST), part(C_TURB), part(C_PUSH), part(C_RND),
+                             part(C_TWIST), scales)  # fmt: skip
 
     # ------------------------------------------------------------------ stepping
 
@@ -476,60 +550,57 @@ class Environment:
         """
         if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"step needs finite t and dt > 0, got t={t!r}, dt={dt!r}")
-        v = self._values
         t1 = t + dt
         self._now = t
-        noise = self._noise
         random = self._flight_start is not None
+        row = self._row
         if random:
-            self._rng.standard_normal(out=noise)  # the same draws as standard_normal(DRAWS_PER_STEP)
+            if row == BLOCK:
+                self._rng.standard_normal(out=self._noise_blk)  # the same numbers as BLOCK steps' own draws
+                row = 0
+            self._row = row + 1
+            if t >= self._force_next - 1e-9:
+                tc, t0 = self._values["SIM_FORCE_TC"], self._flight_start
+                self._k[K_FRND : K_FRND + 2] = self._noise_blk[row, 5:7]  # unit variance, scaled by SIM_FORCE_RND
+                self._force_next = t0 + (math.floor((t - t0) / tc + 1e-9) + 1.0) * tc  # on a grid from the flight's start
+        if self._timed:
+            self._timed_events(t, t1)
+        env = np.empty(ENV_SIZE) if out is None else out
+        # Turbulence: advanced even when SIM_WIND_TURB = 0, so that turbulence switched on later
+        # continues the seed's sample path (random: the draws start with the flight).
+        _env_step(self._turb, self._noise_blk, row, random, xi, xi_dot, dt, self._k, env, self._parts)
+        self._last_t = t
+        self._now = t1
+        return env
 
-        steady = self._steady
-        gust = self._gust_wind(t, t1)
-        mean = (steady[0] + gust[0], steady[1] + gust[1], steady[2] + gust[2])
-        if random:
-            turb, scales = self._turbulence(dt, xi, xi_dot, mean, noise)
-        else:
-            turb, scales = _ZERO3, (math.inf, math.inf, 0.0)
+    def _timed_events(self, t: float, t1: float) -> None:
+        """The means over [t, t1) of the gust, push and twist into the kernel's inputs (zero when none runs).
 
-        plant = self._plant
-        push = _ZERO3
+        Only called while one is pending or running, or its means of the last step are still in _k,
+        so the common step does none of this.
+        """
+        k, v, plant = self._k, self._values, self._plant
+        k[K_GUST : K_TWIST + 3] = 0.0
+        k[K_GUST : K_GUST + 3] = self._gust_wind(t, t1)
         if self._shove is not None:
             # NED acceleration -> model frame (x, -y, -z), force = m a.
             f = plant.m * self._shove.overlap(t, t1)
-            push = (f * v["SIM_SHOVE_X"], -f * v["SIM_SHOVE_Y"], -f * v["SIM_SHOVE_Z"])
+            k[K_PUSH : K_PUSH + 3] = (f * v["SIM_SHOVE_X"], -f * v["SIM_SHOVE_Y"], -f * v["SIM_SHOVE_Z"])
             if t1 >= self._shove.end - 1e-12:
                 self._shove = None
                 self._end_trigger("SIM_SHOVE_TIME")
-        twist = _ZERO3
         if self._twist is not None:
             # FRD angular acceleration -> body (x, -y, -z), torque = I alpha.
             f = self._twist.overlap(t, t1)
-            twist = (
+            k[K_TWIST : K_TWIST + 3] = (
                 f * plant.Ixx * v["SIM_TWIST_X"], -f * plant.Iyy * v["SIM_TWIST_Y"], -f * plant.Izz * v["SIM_TWIST_Z"]
-            )
+            )  # fmt: skip
             if t1 >= self._twist.end - 1e-12:
                 self._twist = None
                 self._end_trigger("SIM_TWIST_TIME")
-
-        if random and t >= self._force_next - 1e-9:
-            tc, t0 = v["SIM_FORCE_TC"], self._flight_start
-            self._force_rnd = (noise.item(5), noise.item(6))
-            self._force_next = t0 + (math.floor((t - t0) / tc + 1e-9) + 1.0) * tc  # on a grid from the flight's start
-        sigma_f = v["SIM_FORCE_RND"]
-        rnd = (sigma_f * self._force_rnd[0], sigma_f * self._force_rnd[1], 0.0)
-
-        mul = self._rotor_mul
-        env = np.empty(ENV_SIZE) if out is None else out
-        env[:] = (
-            mean[0] + turb[0], mean[1] + turb[1], mean[2] + turb[2],
-            push[0] + rnd[0], push[1] + rnd[1], push[2] + rnd[2],
-            twist[0], twist[1], twist[2],
-            mul[0], mul[1], mul[2], mul[3],
-        )  # fmt: skip
-        self._last = (t, steady, gust, turb, push, rnd, twist, scales)
-        self._now = t1
-        return env
+        pending = self._gust is not None or self._gust_start is not None or self._shove is not None or self._twist is not None
+        # Once all are over, one more call puts their means back to zero.
+        self._timed = pending or bool(k[K_GUST : K_TWIST + 3].any())
 
     def _end_trigger(self, name: str) -> None:
         default = SIM_PARAM_BY_NAME[name].default
@@ -551,20 +622,3 @@ class Environment:
             self._gust = None
             self._end_trigger("SIM_GUST_START")
         return _wind_tuple(speed, g.from_deg, 0.0)
-
-    def _turbulence(self, dt, xi, xi_dot, mean, noise) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """Dryden turbulence (model frame) held over the step, then the filters advanced by dt.
-
-        Axes per MIL-F-8785C low altitude: u along the horizontal mean wind (here the direction
-        SIM_WIND_DIR blows toward, even at zero speed, so a wind-speed ramp does not rotate the
-        field), v horizontal across it, w vertical. Time scales T = L / V, V the airspeed
-        relative to the mean wind (clamped to V_MIN), L from the height above ground.
-        """
-        # The lateral axis is 90 deg left of the u axis; L_v = L_u (MIL-F-8785C). Advanced even when
-        # SIM_WIND_TURB = 0, so that turbulence switched on later continues the seed's sample path.
-        ex, ey = self._wind_axis
-        tx, ty, tz, T_u, T_w, V = _turbulence_step(
-            self._turb, noise, xi, xi_dot, self._origin_alt_agl, mean[0], mean[1], mean[2],
-            dt, self._values["SIM_WIND_TURB"], ex, ey,
-        )  # fmt: skip
-        return (tx, ty, tz), (T_u, T_w, V)

@@ -9,6 +9,7 @@ import pytest
 
 from quadcore.model.dynamics import E_FORCE, E_MUL, E_TORQUE, E_WIND
 from sitl.environment import (
+    BLOCK,
     DRAWS_PER_STEP,
     FT,
     SIM_PARAMS,
@@ -208,8 +209,11 @@ def test_seeds_reproduce_and_differ():
 def test_fixed_draws_per_step_keep_turbulence_independent_of_other_disturbances():
     rng = np.random.default_rng(5)
     env = Environment(BASE, rng)
+    # Drawn BLOCK steps at a time: after 10 steps the first block, after BLOCK + 1 the second.
     run(env, 10, 0.004)
-    assert np.array_equal(rng.bit_generator.state["state"]["state"], _state_after(5, 5 + 10 * DRAWS_PER_STEP))
+    assert np.array_equal(rng.bit_generator.state["state"]["state"], _state_after(5, 5 + BLOCK * DRAWS_PER_STEP))
+    run(env, BLOCK - 9, 0.004)
+    assert np.array_equal(rng.bit_generator.state["state"]["state"], _state_after(5, 5 + 2 * BLOCK * DRAWS_PER_STEP))
     calm = run(make_env(21, SIM_WIND_TURB=1.0), 300, 0.004)
     pushed = run(make_env(21, SIM_WIND_TURB=1.0, SIM_FORCE_RND=2.0, SIM_FORCE_TC=0.05), 300, 0.004)
     assert np.array_equal(calm[:, E_WIND : E_WIND + 3], pushed[:, E_WIND : E_WIND + 3])

@@ -48,7 +48,7 @@ from quadcore.wire.sim_layout import (
     TRUTH_SIZE,
     TRUTH_VEL,
 )
-from sitl.sensors.barometer import BARO_DRAWS, BARO_S_SIZE, BaroParams, baro_step
+from sitl.sensors.barometer import BARO_DRAWS, BARO_P_SIZE, BARO_S_SIZE, BaroParams, baro_step
 from sitl.sensors.faults import (
     FAILURE_TYPE_GARBAGE,
     FAILURE_TYPE_OFF,
@@ -67,7 +67,7 @@ from sitl.sensors.faults import (
     intermittent_step,
 )
 from sitl.sensors.gps import GPS_DRAWS, GPS_INITIAL_DRAWS, GpsParams, gps_fix, gps_walk_step
-from sitl.sensors.imu import IMU_DRAWS, IMU_TURN_ON_DRAWS, ImuParams, imu_initial_state, imu_step
+from sitl.sensors.imu import IMU_DRAWS, IMU_P_SIZE, IMU_S_SIZE, IMU_TURN_ON_DRAWS, ImuParams, imu_initial_state, imu_step
 from sitl.sensors.magnetometer import MAG_DRAWS, MagParams, mag_step
 
 BLOCK = 250
@@ -84,6 +84,20 @@ N_BARO = N_MAG + MAG_DRAWS
 N_GPS = N_BARO + BARO_DRAWS
 N_FAULT = N_GPS + GPS_DRAWS
 N_SIZE = N_FAULT + FAULT_DRAWS
+
+# The kernel's inputs travel in two float arrays instead of a dozen arguments (each argument costs
+# ~60 ns to pass to a compiled function). Q_*: parameters, written by set_params; S_*: the
+# sensors' states, advanced in place by the kernel (the suite's own arrays are views of it).
+Q_DT, Q_HOME_ALT, Q_MAG_RND, Q_GPS_PHI, Q_P_FLIP, Q_FIELD = 0, 1, 2, 3, 4, 5
+Q_IMU = Q_FIELD + 3
+Q_BARO = Q_IMU + IMU_P_SIZE
+Q_SIZE = Q_BARO + BARO_P_SIZE
+S_IMU = 0
+S_BARO = S_IMU + IMU_S_SIZE
+S_GPS = S_BARO + BARO_S_SIZE
+S_ON = S_GPS + GPS_INITIAL_DRAWS  # the GPS walk's state: one value per initial draw
+S_STUCK = S_ON + 5
+S_SIZE = S_STUCK + SENSOR_SIZE
 
 
 def _value(values: Mapping[str, float], name: str) -> float:
@@ -154,22 +168,30 @@ class SensorParams:
 
 
 @njit(cache=True, error_model="numpy")
-def _sample_kernel(truth, k, dt, home_alt, imu_p, imu_s, field_ned, mag_rnd, baro_p, baro_s, gps_z, gps_phi,
-                   ring, modes, on, p_flip, stuck, stuck_valid, noise, out):
+def _sample_kernel(truth, k, noise_blk, row, q, st, ring, modes, stuck_valid, out):
     """One period of every sensor: writes the HIL_SENSOR vector into out, advances the states in place.
 
-    noise: the period's random numbers (N_* columns).
+    noise_blk[row]: the period's random numbers (N_* columns); q: the Q_* parameters; st: the S_*
+    states; k: the period's index (the delay line's slot).
     """
+    noise = noise_blk[row]
     imu_n = noise[N_IMU:N_MAG]
     mag_n = noise[N_MAG:N_BARO]
     baro_n = noise[N_BARO:N_GPS]
     gps_n = noise[N_GPS:N_FAULT]
     fault_u = noise[N_FAULT:N_SIZE]
+    dt = q[Q_DT]
+    imu_s = st[S_IMU:S_BARO]
+    baro_s = st[S_BARO:S_GPS]
+    gps_z = st[S_GPS:S_ON]
+    on = st[S_ON:S_STUCK]
+    stuck = st[S_STUCK:S_SIZE]
     new_imu, acc, gyr = imu_step(imu_s, truth[TRUTH_SF:TRUTH_SF + 3], truth[TRUTH_RATE:TRUTH_RATE + 3],
-                                 imu_p, imu_n, dt)
+                                 q[Q_IMU:Q_BARO], imu_n, dt)
     imu_s[:] = new_imu
-    mag = mag_step(truth[TRUTH_Q:TRUTH_Q + 4], field_ned, mag_rnd, mag_n)
-    new_baro, press, palt, temp = baro_step(baro_s, home_alt - truth[TRUTH_POS + 2], baro_p, baro_n, dt)
+    mag = mag_step(truth[TRUTH_Q:TRUTH_Q + 4], q[Q_FIELD:Q_FIELD + 3], q[Q_MAG_RND], mag_n)
+    new_baro, press, palt, temp = baro_step(baro_s, q[Q_HOME_ALT] - truth[TRUTH_POS + 2], q[Q_BARO:Q_SIZE],
+                                            baro_n, dt)
     baro_s[:] = new_baro
     for i in range(3):
         out[SENSOR_ACC + i] = acc[i]
@@ -180,9 +202,9 @@ def _sample_kernel(truth, k, dt, home_alt, imu_p, imu_s, field_ned, mag_rnd, bar
     out[SENSOR_TEMP] = temp
     out[SENSOR_FIELDS] = float(FIELD_ALL)
     apply_sensor_faults(modes, on, out, stuck, stuck_valid, fault_u)
-    on[:] = intermittent_step(on, fault_u[FU_INTERMITTENT:FU_INTERMITTENT + 5], p_flip)
+    on[:] = intermittent_step(on, fault_u[FU_INTERMITTENT:FU_INTERMITTENT + 5], q[Q_P_FLIP])
     # GPS: the walk advances every period; the delay line keeps this period's truth position / velocity.
-    gps_z[:] = gps_walk_step(gps_z, gps_n, gps_phi)
+    gps_z[:] = gps_walk_step(gps_z, gps_n, q[Q_GPS_PHI])
     j = k % ring.shape[0]
     for i in range(3):
         ring[j, i] = truth[TRUTH_POS + i]
@@ -204,24 +226,32 @@ class SensorSuite:
         self._rng_baro = np.random.Generator(np.random.PCG64(baro_seq))
         self._rng_gps = np.random.Generator(np.random.PCG64(gps_seq))
         self._rng_fault = np.random.Generator(np.random.PCG64(fault_seq))
+        self._q = np.zeros(Q_SIZE)
+        self._st = np.zeros(S_SIZE)
+        self._imu_s = self._st[S_IMU:S_BARO]
+        self._baro_s = self._st[S_BARO:S_GPS]
+        self._gps_z = self._st[S_GPS:S_ON]
+        self._on = self._st[S_ON:S_STUCK]
+        self._stuck = self._st[S_STUCK:S_SIZE]
         # Drawn once at switch-on, before any per-period block.
-        self._imu_s = imu_initial_state(self._rng_imu.standard_normal(IMU_TURN_ON_DRAWS))
-        self._gps_z = self._rng_gps.standard_normal(GPS_INITIAL_DRAWS)  # the walk starts stationary
-        self._baro_s = np.zeros(BARO_S_SIZE)
+        self._imu_s[:] = imu_initial_state(self._rng_imu.standard_normal(IMU_TURN_ON_DRAWS))
+        self._gps_z[:] = self._rng_gps.standard_normal(GPS_INITIAL_DRAWS)  # the walk starts stationary
+        self._on[:] = 1.0
         self._field = earth_field_ned(home.lat, home.lon, home.alt)
         self._ring = np.zeros((int(math.ceil(MAX_LAG_MS * 1000.0 / self.period_us)) + 2, 6))
         self._modes = np.zeros(5, dtype=np.int64)
-        self._on = np.ones(5)
-        self._stuck = np.zeros(SENSOR_SIZE)
         self._stuck_valid = np.zeros(4, dtype=np.bool_)
-        self._p_flip = -math.expm1(-self._dt / INTERMITTENT_DWELL_S)
+        q = self._q
+        q[Q_DT] = self._dt
+        q[Q_HOME_ALT] = home.alt
+        q[Q_FIELD : Q_FIELD + 3] = self._field
+        q[Q_P_FLIP] = -math.expm1(-self._dt / INTERMITTENT_DWELL_S)
         self._gps_onset_us: int | None = None
         self._gps_blackout_s = 0.0
         self._gps_last_good: np.ndarray | None = None
         self._k = 0
         self._next_gps_us = 0
         self._noise_blk = np.empty((BLOCK, N_SIZE))
-        self._home_alt = float(home.alt)
         self._gps_faulted = False  # a GPS failure was injected and the next sample has not seen it yet
         self.set_params(params)
 
@@ -239,10 +269,11 @@ class SensorSuite:
     def set_params(self, params: SensorParams) -> None:
         """Apply new parameters from the next sample on; biases, walks and drifts carry over."""
         self._params = params
-        self._imu_p = params.imu.vector()
-        self._mag_rnd = params.mag.rnd
-        self._baro_p = params.baro.vector()
-        self._gps_phi = math.exp(-self._dt / params.gps.tc)
+        q = self._q
+        q[Q_IMU:Q_BARO] = params.imu.vector()
+        q[Q_MAG_RND] = params.mag.rnd
+        q[Q_BARO:Q_SIZE] = params.baro.vector()
+        q[Q_GPS_PHI] = math.exp(-self._dt / params.gps.tc)
         self._lag_n = min(params.gps.lag_periods(self.period_us), self._ring.shape[0] - 1)
         self._gps_interval_us = params.gps.interval_us()
 
@@ -285,13 +316,11 @@ class SensorSuite:
         if truth.shape != (TRUTH_SIZE,):
             raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
         out = np.empty(SENSOR_SIZE)  # new each period: the caller may keep it
-        noise = blk[i]
-        _sample_kernel(truth, k, self._dt, self._home_alt, self._imu_p, self._imu_s, self._field, self._mag_rnd,
-                       self._baro_p, self._baro_s, self._gps_z, self._gps_phi, self._ring, self._modes, self._on,
-                       self._p_flip, self._stuck, self._stuck_valid, noise, out)  # fmt: skip
+        _sample_kernel(truth, k, blk, i, self._q, self._st, self._ring, self._modes, self._stuck_valid, out)
         self._k = k + 1
         if t_us < self._next_gps_us and not self._gps_faulted:
             return out, None  # the common period: no fix due, no GPS fault to start
+        noise = blk[i]
         gps_mode = int(self._modes[FAILURE_UNIT_SENSOR_GPS])
         fault_u = noise[N_FAULT:N_SIZE]
         if self._gps_onset_us is None and gps_mode in (FAILURE_TYPE_WRONG, FAILURE_TYPE_GARBAGE):

@@ -45,6 +45,7 @@ from autopilot.mavlink.mission_protocol import MissionProtocol
 from autopilot.mavlink.modes import Profile
 from autopilot.mavlink.params_protocol import ParamProtocol
 from autopilot.estimation.params import EKF2_PARAMS, EkfParams
+from autopilot.estimation.sensor_health import NOISE_PARAMS, SensorNoise
 from autopilot.estimation.source import EstimateSource
 from autopilot.mavlink.simlink import SimLink, truth_estimate
 from autopilot.mavlink.telemetry import Telemetry
@@ -193,7 +194,8 @@ class AutopilotApp:
         self._wake_w.setblocking(False)
         self.selector.register(self._wake_r, selectors.EVENT_READ, "wake")
         vehicle = self.flight.settings.vehicle
-        self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate)
+        self.nav = EstimateSource(self._ekf_params(), self._source(), vehicle.g, truth_estimate,
+                                  SensorNoise.from_params(self.store.get))  # fmt: skip
         self.battery = BatteryMonitor(self._battery_params())
         self.flight.prearm_check = self._prearm_failure  # the estimator's checks, then the battery's
         self.geofence = GeofenceFailsafe(self._geofence_settings())
@@ -339,6 +341,8 @@ class AutopilotApp:
     def _param_changed(self, name: str, value: float) -> None:
         if self.store.definition(name).relay_to_sitl:
             self.sim.relay_param(name, value)
+            if name in NOISE_PARAMS:  # the health monitor's stuck check knows which sensors are noisy
+                self.nav.set_sensor_noise(SensorNoise.from_params(self.store.get))
             return
         if name.startswith("EKF2_") or name == "AHRS_EKF_TYPE":
             self.nav.set_params(self._ekf_params(), self._source())

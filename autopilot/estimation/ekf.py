@@ -25,7 +25,7 @@ vector is pushed into a ring buffer, and the filter consumes the entry that reac
 and magnetometer samples. A GNSS sample arriving now was measured `delay` ago, i.e. exactly at the
 horizon, so it is fused at once against a state of the same time. The output predictor (what the
 flight code flies on) is the delayed state re-integrated through the buffered IMU samples to now:
-exact re-propagation of the nominal state (the ~28 samples cost ~2 us), instead of PX4's
+exact re-propagation of the nominal state (the ~28 samples cost ~1.5 us, see _propagate_into), instead of PX4's
 complementary-filter output predictor; a correction at the horizon shows in the output the same
 period, without PX4's smoothing time constant.
 
@@ -281,18 +281,47 @@ def _mag_yaw(roll, pitch, mx, my, mz, decl):
 
 # ------------------------------------------------------------------ filter pieces
 @njit(cache=True, error_model="numpy")
-def _propagate(x, gyr, acc, dt, g):
-    """The nominal state's strapdown step (module docstring) with one IMU sample."""
-    dq = _qexp((gyr[0] - x[X_BG]) * dt, (gyr[1] - x[X_BG + 1]) * dt, (gyr[2] - x[X_BG + 2]) * dt)
-    q = _qmul(x[X_Q:X_Q + 4], dq)
-    _qnormalize(q)
-    x[X_Q:X_Q + 4] = q
-    R = _rot(q)
+def _propagate_into(x, gyr, acc, dt, g, R):
+    """The nominal state's strapdown step (module docstring) with one IMU sample; R (3 x 3) receives
+    the new attitude's rotation matrix. Returns the bias-corrected specific force (fx, fy, fz).
+
+    Why scalars and a caller's R: the output predictor runs this ~28 times a step, and the small
+    arrays of _qexp / _qmul / _rot (five allocations a call) cost 5 us a step. The arithmetic is
+    _qexp, _qmul, _qnormalize and _rot's, operation for operation, so the results are the same bits.
+    """
+    vx, vy, vz = (gyr[0] - x[X_BG]) * dt, (gyr[1] - x[X_BG + 1]) * dt, (gyr[2] - x[X_BG + 2]) * dt
+    # dq = _qexp(vx, vy, vz)
+    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if ang < 1e-9:
+        d0, d1, d2, d3 = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
+    else:
+        sa = math.sin(0.5 * ang) / ang
+        d0, d1, d2, d3 = math.cos(0.5 * ang), vx * sa, vy * sa, vz * sa
+    n = math.sqrt(d0 ** 2 + d1 ** 2 + d2 ** 2 + d3 ** 2)
+    d0, d1, d2, d3 = d0 / n, d1 / n, d2 / n, d3 / n
+    # q = _qmul(x[q], dq), then _qnormalize(q)
+    a0, a1, a2, a3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
+    q0 = a0 * d0 - a1 * d1 - a2 * d2 - a3 * d3
+    q1 = a0 * d1 + a1 * d0 + a2 * d3 - a3 * d2
+    q2 = a0 * d2 - a1 * d3 + a2 * d0 + a3 * d1
+    q3 = a0 * d3 + a1 * d2 - a2 * d1 + a3 * d0
+    n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)
+    q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
+    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = q0, q1, q2, q3
+    rotation_from_quaternion(q0, q1, q2, q3, R)
     fx, fy, fz = acc[0] - x[X_BA], acc[1] - x[X_BA + 1], acc[2] - x[X_BA + 2]
     for i in range(3):
         a = R[i, 0] * fx + R[i, 1] * fy + R[i, 2] * fz + (g if i == 2 else 0.0)
         x[X_P + i] += x[X_V + i] * dt + 0.5 * a * dt * dt
         x[X_V + i] += a * dt
+    return fx, fy, fz
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate(x, gyr, acc, dt, g):
+    """_propagate_into with a new R, returned with the specific force: (R, fx, fy, fz)."""
+    R = np.empty((3, 3))
+    fx, fy, fz = _propagate_into(x, gyr, acc, dt, g, R)
     return R, fx, fy, fz
 
 
@@ -892,9 +921,10 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     xo = x.copy()
     n = int(st[S_COUNT])
     head = int(st[S_HEAD])
+    R = np.empty((3, 3))
     for k in range(n):
         e = buf[(head + k) % BUF_CAP]
-        _propagate(xo, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], g)
+        _propagate_into(xo, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], g, R)
     R = _rot(xo[X_Q:X_Q + 4])
     roll, pitch, yaw = _euler(R)
     fx, fy, fz = st[S_ACC] - xo[X_BA], st[S_ACC + 1] - xo[X_BA + 1], st[S_ACC + 2] - xo[X_BA + 2]
@@ -957,6 +987,8 @@ class Ekf:
         self._told = 0  # event bits of _ONCE already announced
         self._home: GeoOrigin | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._status: EstimatorStatus | None = None
+        """status of the present step, built on demand (telemetry, pre-arm checks)."""
         self.set_params(params)
 
     # ------------------------------------------------------------------ configuration
@@ -964,6 +996,7 @@ class Ekf:
         """New tuning; takes effect at the next step (a changed delay moves the horizon)."""
         self._params = params
         self._prm = params.as_array()
+        self._status = None
         self._update_declination()
 
     def set_home(self, home: GeoOrigin) -> None:
@@ -983,6 +1016,7 @@ class Ekf:
         st[S_SCALE_N] = math.radians(1.0) * (m + home.alt)
         st[S_SCALE_E] = math.radians(1.0) * (nr + home.alt) * math.cos(lat0)
         st[S_HOME] = 1.0
+        self._status = None
         self._update_declination()
 
     def _update_declination(self) -> None:
@@ -1011,7 +1045,12 @@ class Ekf:
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
         out, ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us))
+        return self._finish(t_us, out, ev)
+
+    def _finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:
+        """After kernel_step: the events' texts and the Estimate of its output vector."""
         self._q = out[15:19]
+        self._status = None
         if ev:
             for bit, severity, text in _EVENT_TEXT:
                 if ev & bit and not bit & self._told:
@@ -1022,6 +1061,19 @@ class Ekf:
         return _new_tuple(Estimate, (t_us * 1e-6, out[0:3], out[3:6], out[6:9], out[9:12], out[12:15], t_us))
 
     # ------------------------------------------------------------------ reports
+    @property
+    def test_ratios(self) -> tuple[float, float]:
+        """Raw (unfiltered) test ratios of the newest magnetometer and barometer samples fused or
+        rejected (>= 1: rejected by the gate; 0 before the first)."""
+        st = self._st
+        return st[S_R_MAG], st[S_R_HGT]
+
+    @property
+    def quaternion_view(self) -> np.ndarray:
+        """quaternion_ned without the copy: a view of this step's output vector, which no step reuses
+        (do not write into it)."""
+        return self._q
+
     @property
     def quaternion_ned(self) -> np.ndarray:
         """Attitude now (output predictor), (w, x, y, z), body FRD -> NED: ATTITUDE_QUATERNION's q."""
@@ -1053,8 +1105,23 @@ class Ekf:
         return int(self._st[S_RESETS])
 
     @property
+    def converged(self) -> bool:
+        """status.converged without building the status."""
+        return self._st[S_CONV] != 0.0
+
+    @property
+    def position_valid(self) -> bool:
+        """status.position_valid without building the status."""
+        return self._st[S_PVALID] != 0.0
+
+    @property
     def status(self) -> EstimatorStatus:
-        """The estimator's health now (see EstimatorStatus)."""
+        """The estimator's health now (see EstimatorStatus); built once per step, when first asked."""
+        if self._status is None:
+            self._status = self._build_status()
+        return self._status
+
+    def _build_status(self) -> EstimatorStatus:
         st, P = self._st, self._P
         tilt = st[S_TILT] != 0.0
         valid = st[S_PVALID] != 0.0

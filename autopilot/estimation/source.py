@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as M
 from autopilot.estimation.ekf import Ekf, EstimatorStatus
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
-from autopilot.estimation.sensor_health import ACCEL, BARO, GPS, GYRO, MAG, SensorHealth
+from autopilot.estimation.sensor_health import ACCEL, BARO, GPS, GYRO, MAG, SensorHealth, SensorNoise
 from autopilot.param_def import INT32, ParamDef
 from quadcore.frames import GeoOrigin
 from quadcore.wire.sim_layout import (
@@ -77,10 +77,11 @@ class EstimateSource:
     """The estimator, the sensors' health and the choice of what flies, per control step."""
 
     def __init__(self, params: EkfParams, source: int, g: float,
-                 truth_estimate: Callable[[object, float], Estimate]) -> None:  # fmt: skip
-        """``truth_estimate(frame, g)`` builds the model-frame Estimate from a frame's truth."""
+                 truth_estimate: Callable[[object, float], Estimate], noise: SensorNoise | None = None) -> None:  # fmt: skip
+        """``truth_estimate(frame, g)`` builds the model-frame Estimate from a frame's truth; ``noise``:
+        the sensors' known noise (SensorHealth's stuck check; None: no unit is judged stuck)."""
         self.ekf = Ekf(params, g)
-        self.health = SensorHealth()
+        self.health = SensorHealth(noise=noise)
         self.source = source
         self.g = g
         self._truth_estimate = truth_estimate
@@ -96,6 +97,10 @@ class EstimateSource:
         """The estimator has converged on the receiver's fix since it last had one: GPS is usable.
         Cleared only when the receiver loses its fix, not when another sensor fails."""
         self._events: list[tuple[int, str]] = []
+
+    def set_sensor_noise(self, noise: SensorNoise | None) -> None:
+        """The sensors' known noise, for the health monitor's stuck check (None: judge none)."""
+        self.health.set_noise(noise)
 
     @property
     def flies_on_truth(self) -> bool:
@@ -118,17 +123,22 @@ class EstimateSource:
         if frame.gps is not None:
             self.gps = frame.gps
             self.gps_t_us = t_us
-        bits = self.health.update(t_us, frame.sensors, frame.gps)
-        # The filter sees only what the health monitor trusts (the raw vector stays for telemetry).
-        est = self.ekf.step(t_us, mask_unhealthy(frame.sensors, bits), frame.gps)
+        ekf, health = self.ekf, self.health
+        ratio_mag, ratio_baro = ekf.test_ratios
+        bits = health.update(t_us, frame.sensors, frame.gps, ratio_mag, ratio_baro)
+        # The filter sees only what the health monitor trusts (the raw vector stays for telemetry);
+        # a stuck receiver's repeated fix is withheld like a missing one.
+        trusted = health.trusted
+        gps = frame.gps if trusted & GPS.bit or not health.stuck & GPS.bit else None
+        est = ekf.step(t_us, mask_unhealthy(frame.sensors, trusted), gps)
         if not bits & GPS.bit:
             self.gnss_checks_passed = False
-        elif self.ekf.status.converged:
+        elif ekf.converged:
             self.gnss_checks_passed = True
         if self.source == SOURCE_TRUTH:
             self.quaternion = np.asarray(frame.truth[TRUTH_Q:TRUTH_Q + 4], dtype=float)
             return self._truth_estimate(frame, self.g)
-        self.quaternion = self.ekf.quaternion_ned
+        self.quaternion = ekf.quaternion_view
         return est
 
     @property
@@ -138,7 +148,7 @@ class EstimateSource:
     @property
     def position_valid(self) -> bool:
         """The horizontal position of what flies can be trusted (truth always can)."""
-        return self.source == SOURCE_TRUTH or self.ekf.status.position_valid
+        return self.source == SOURCE_TRUTH or self.ekf.position_valid
 
     def prearm_failure(self) -> str:
         """Why the vehicle must not arm now ('' when it may), as PX4's pre-flight checks word it."""
@@ -147,8 +157,7 @@ class EstimateSource:
         sensor = self.health.failure()
         if sensor:
             return sensor
-        status = self.ekf.status
-        if not status.converged:
+        if not self.ekf.converged:
             return "EKF: estimate not converged yet"
         return ""
 

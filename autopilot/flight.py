@@ -17,7 +17,6 @@ ground (z = 0). No I/O here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -30,8 +29,8 @@ from autopilot.commander.landed import LandedState
 from autopilot.commander.modes import FlightMode
 from autopilot.commander.saturation import SaturationState, track_saturation
 from autopilot.commander.status import VehicleStatus
-from autopilot.control.allocation import allocate
-from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains
+from autopilot.control.control_step import ControlStep
+from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains, pack_vehicle
 from autopilot.estimation.estimate import Estimate
 from autopilot.events import Event, EventQueue
 from autopilot.mission import Mission
@@ -85,12 +84,8 @@ class FlightSettings:
     """Rotor speed when armed on the ground, rad/s (spinning, far below lift-off)."""
 
 
-def _euler_rates(eta, nu) -> tuple[float, float, float]:
-    """eta_dot = W_eta^-1 nu (Eq. 4) on floats: the matrix product for one control step."""
-    phi, theta, _ = eta.tolist()
-    p, q, r = nu.tolist()
-    sph, cph, cth, tth = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
-    return (p + (sph * q + cph * r) * tth, cph * q - sph * r, (sph * q + cph * r) / cth)  # Eq. 4 (ERRATA E3)
+_FLYING = frozenset((LandedState.IN_AIR, LandedState.TAKEOFF))
+"""Landed states in which a saturated step counts towards the saturation warning."""
 
 
 class FlightController:
@@ -108,6 +103,7 @@ class FlightController:
         self.navigator = Navigator(settings, self.status, self.events)
         self.commander = Commander(settings, self.status, self.navigator, self.clock, self.events, self._reset_control)
         self._pd = IntegratedPD(settings.gains)
+        self._control = ControlStep(self._pd, pack_vehicle(settings.vehicle))
         self._ref_pos: tuple | None = None
         self._saturation = SaturationState()
 
@@ -123,13 +119,9 @@ class FlightController:
             self.commander.ground_idle(est, wall_time)
             return np.full(4, self.settings.idle_speed)
         ref = self.navigator.reference(est.t)
-        out = self._pd.update(
-            dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, _euler_rates(est.eta, est.nu), ref.pos, ref.vel, ref.acc,
-            ref.psi, 0.0, self.settings.vehicle,
-        )  # fmt: skip
+        alloc = self._control(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, ref.pos, ref.vel, ref.acc, ref.psi)
         self._ref_pos = ref.pos
-        alloc = allocate(out.T, out.tau, self.settings.vehicle)
-        flying = self.status.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF)
+        flying = self.status.landed_state in _FLYING
         self._saturation, warning = track_saturation(self._saturation, est.t, alloc, flying)
         if warning is not None:
             self.events.emit(warning)
@@ -146,6 +138,7 @@ class FlightController:
         self.settings = self.commander.settings = settings
         if gains_changed:
             self._pd = IntegratedPD(settings.gains)
+        self._control = ControlStep(self._pd, pack_vehicle(settings.vehicle))
         self.navigator.update_settings(settings)
 
     def set_home(self, origin: GeoOrigin) -> None:

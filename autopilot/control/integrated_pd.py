@@ -35,6 +35,7 @@ from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from autopilot.control.thrust_vector import eq26, thrust_along
 from quadcore.frames import wrap_pi
@@ -136,9 +137,110 @@ class ControlOutput(NamedTuple):
     """Commanded pitch rate used in Eq. 30, rad/s."""
 
 
-def _floats(v) -> list[float]:
-    """A 3-vector as Python floats (arithmetic on NumPy scalars is several times slower)."""
-    return v.tolist() if isinstance(v, np.ndarray) else [float(c) for c in v]
+# The compiled update takes the gains and the vehicle as flat float arrays (built once, when they
+# change): a Numba call pays per argument, and attribute access on dataclasses is not compiled.
+# Index layout of ``pack_gains``:
+_KP, _KD, _KDD, _KI = 0, 3, 6, 9  # per axis x, y, z
+_I_LIM, _PHI_P, _PHI_D, _THETA_P, _THETA_D, _PSI_P, _PSI_D, _ATT_I, _ATT_I_LIM, _FF, _TILT, _INTEGRATING = range(12, 24)
+GAINS_SIZE = 24
+# of ``pack_vehicle``:
+V_M, V_G, V_AX, V_AY, V_AZ, V_IXX, V_IYY, V_IZZ, V_K, V_L, V_B, V_WMAX = range(12)
+VEHICLE_SIZE = 12
+# of the controller state (``IntegratedPD.state``):
+S_INT, S_ATT_INT, S_PREV, S_HAS_PREV = 0, 3, 5, 7  # position integral (3), roll/pitch integral (2), previous phi_c, theta_c (2), flag
+STATE_SIZE = 8
+# of the update's output array:
+O_T, O_TAU, O_PHI_C, O_THETA_C, O_D, O_PHI_C_DOT, O_THETA_C_DOT = 0, 1, 4, 5, 6, 9, 10
+OUT_SIZE = 11
+NONFINITE_D = 1
+"""Return code of ``integrated_pd_update``: Eq. 29 gave a non-finite acceleration command."""
+
+
+def pack_gains(g: IntegratedPDGains) -> np.ndarray:
+    """The gains as the flat array ``integrated_pd_update`` reads (layout: the _K* indices above)."""
+    v = np.empty(GAINS_SIZE)
+    v[_KP : _KP + 3] = (g.K_x_P, g.K_y_P, g.K_z_P)
+    v[_KD : _KD + 3] = (g.K_x_D, g.K_y_D, g.K_z_D)
+    v[_KDD : _KDD + 3] = (g.K_x_DD, g.K_y_DD, g.K_z_DD)
+    v[_KI : _KI + 3] = g.K_I
+    v[_I_LIM:] = (g.integral_limit, g.K_phi_P, g.K_phi_D, g.K_theta_P, g.K_theta_D, g.K_psi_P, g.K_psi_D,
+                  g.K_att_I, g.att_integral_limit, float(g.feedforward), g.tilt_max, float(any(g.K_I)))  # fmt: skip
+    return v
+
+
+def pack_vehicle(p: VehicleParams) -> np.ndarray:
+    """The vehicle parameters the control step needs, as a flat array (layout: the V_* indices)."""
+    return np.array([p.m, p.g, p.Ax, p.Ay, p.Az, p.Ixx, p.Iyy, p.Izz, p.k, p.l, p.b, p.w_max])
+
+
+@njit(cache=True, error_model="numpy")
+def integrated_pd_update(dt, xi, xi_dot, xi_ddot, eta, dphi, dtheta, dpsi, pos, vel, acc, psi_d, psi_dot_d,
+                         gains, veh, state, out):  # fmt: skip
+    """One update (Eq. 29 -> Eq. 26 -> Eq. 30) into ``out``, advancing ``state``; 0, or NONFINITE_D.
+
+    xi, xi_dot, xi_ddot, eta and pos, vel, acc are 3-sequences (m, m/s, m/s^2, rad); (dphi, dtheta,
+    dpsi) the Euler-angle rates, rad/s. On NONFINITE_D the position integral has advanced (as the
+    uncompiled controller did) but nothing else, and ``out[O_D:O_D+3]`` holds the command.
+    """
+    m = veh[V_M]
+    lim = gains[_I_LIM]
+    integrating = gains[_INTEGRATING] != 0.0
+    feedforward = gains[_FF] != 0.0
+    for i in range(3):
+        e = pos[i] - xi[i]
+        di = gains[_KP + i] * e + gains[_KD + i] * (vel[i] - xi_dot[i]) + gains[_KDD + i] * (acc[i] - xi_ddot[i])  # Eq. 29
+        if integrating:
+            # Clamping anti-windup: the integral cannot store more than integral_limit (m s) per axis.
+            state[S_INT + i] = min(max(state[S_INT + i] + e * dt, -lim), lim)
+            di += gains[_KI + i] * state[S_INT + i]
+        if feedforward:
+            di += acc[i] + veh[V_AX + i] / m * vel[i]  # Eq. 27 of the plan
+        out[O_D + i] = di
+    dx, dy, dz = out[O_D], out[O_D + 1], out[O_D + 2]
+    if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
+        return NONFINITE_D
+    phi, theta, psi = eta[0], eta[1], eta[2]
+    phi_c, theta_c, T = eq26(dx, dy, dz, psi, veh[V_G], m)  # Eq. 26, ERRATA E8
+    tilt_max = gains[_TILT]
+    if abs(phi_c) > tilt_max or abs(theta_c) > tilt_max:
+        phi_c = min(max(phi_c, -tilt_max), tilt_max)
+        theta_c = min(max(theta_c, -tilt_max), tilt_max)
+        T = thrust_along(dx, dy, dz, phi_c, theta_c, psi, m, veh[V_G])  # Eq. 26's T at the limited attitude
+    if state[S_HAS_PREV] == 0.0:
+        phi_c_dot = theta_c_dot = 0.0
+    else:
+        phi_c_dot = (phi_c - state[S_PREV]) / dt
+        theta_c_dot = (theta_c - state[S_PREV + 1]) / dt
+    state[S_PREV], state[S_PREV + 1], state[S_HAS_PREV] = phi_c, theta_c, 1.0
+    e_phi, e_theta = phi_c - phi, theta_c - theta
+    i_phi = i_theta = 0.0
+    k_att_i = gains[_ATT_I]
+    if k_att_i > 0.0:
+        lim = gains[_ATT_I_LIM]
+        state[S_ATT_INT] = min(max(state[S_ATT_INT] + e_phi * dt, -lim), lim)
+        state[S_ATT_INT + 1] = min(max(state[S_ATT_INT + 1] + e_theta * dt, -lim), lim)
+        i_phi, i_theta = k_att_i * state[S_ATT_INT], k_att_i * state[S_ATT_INT + 1]
+    out[O_T] = T
+    out[O_TAU] = (gains[_PHI_P] * e_phi + i_phi + gains[_PHI_D] * (phi_c_dot - dphi)) * veh[V_IXX]  # Eq. 30 (+ Eq. 22's I)
+    out[O_TAU + 1] = (gains[_THETA_P] * e_theta + i_theta + gains[_THETA_D] * (theta_c_dot - dtheta)) * veh[V_IYY]
+    out[O_TAU + 2] = (gains[_PSI_P] * wrap_pi(psi_d - psi) + gains[_PSI_D] * (psi_dot_d - dpsi)) * veh[V_IZZ]
+    out[O_PHI_C], out[O_THETA_C], out[O_PHI_C_DOT], out[O_THETA_C_DOT] = phi_c, theta_c, phi_c_dot, theta_c_dot
+    return 0
+
+
+def nonfinite_d_error(out: np.ndarray) -> ValueError:
+    """The error for a NONFINITE_D update (the command is in ``out``)."""
+    d = out[O_D : O_D + 3].tolist()
+    return ValueError(f"IntegratedPD.update: non-finite acceleration command {d!r} (check the state and reference)")
+
+
+def check_dt(dt: float) -> None:
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ValueError(f"IntegratedPD.update: dt must be a positive number of seconds, got {dt!r}")
+
+
+def _vec3(v) -> np.ndarray:
+    return np.asarray(v, dtype=float).reshape(3)
 
 
 class IntegratedPD:
@@ -147,7 +249,8 @@ class IntegratedPD:
 
     def __init__(self, gains: IntegratedPDGains = IntegratedPDGains()):
         self.gains = gains
-        self.reset()
+        self.state = np.zeros(STATE_SIZE)
+        """The controller's memory (layout: the S_* indices), advanced in place by every update."""
 
     @property
     def gains(self) -> IntegratedPDGains:
@@ -159,15 +262,12 @@ class IntegratedPD:
         if not isinstance(value, IntegratedPDGains):
             raise TypeError(f"gains must be IntegratedPDGains, got {type(value).__name__}")
         self._gains = value
-        # Plain floats: the update runs at 250 Hz, where NumPy's per-call overhead on 3-vectors dominates.
-        self._axes = tuple(zip(*(v.tolist() for v in value.vectors())))  # per axis (K_P, K_D, K_DD, K_I)
-        self._integrating = any(value.K_I)
+        self.packed_gains = pack_gains(value)
+        """The gains as ``integrated_pd_update`` reads them."""
 
     def reset(self) -> None:
         """Forget the integral and the previous commanded angles (e.g. at take-off or a mode change)."""
-        self._integral = [0.0, 0.0, 0.0]
-        self.att_integral = [0.0, 0.0]
-        self._prev: tuple[float, float] | None = None
+        self.state[:] = 0.0
 
     def update(
         self,
@@ -185,58 +285,23 @@ class IntegratedPD:
         p: VehicleParams,
     ) -> ControlOutput:
         """One control step of dt seconds: state (m, m/s, m/s^2, rad, rad/s) and reference -> thrust and torques."""
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"IntegratedPD.update: dt must be a positive number of seconds, got {dt!r}")
-        g = self._gains
-        pos, vel, acc = _floats(ref_pos), _floats(ref_vel), _floats(ref_acc)
-        x, v, a = _floats(xi), _floats(xi_dot), _floats(xi_ddot)
-        drag_per_mass = (p.Ax / p.m, p.Ay / p.m, p.Az / p.m)
-        lim = g.integral_limit
-        d = [0.0, 0.0, 0.0]
-        for i, (kp, kd, kdd, ki) in enumerate(self._axes):
-            e = pos[i] - x[i]
-            di = kp * e + kd * (vel[i] - v[i]) + kdd * (acc[i] - a[i])  # Eq. 29
-            if self._integrating:
-                # Clamping anti-windup: the integral cannot store more than integral_limit (m s) per axis.
-                self._integral[i] = min(max(self._integral[i] + e * dt, -lim), lim)
-                di += ki * self._integral[i]
-            if g.feedforward:
-                di += acc[i] + drag_per_mass[i] * vel[i]  # Eq. 27 of the plan
-            d[i] = di
-        dx, dy, dz = d
-        if not (math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
-            raise ValueError(f"IntegratedPD.update: non-finite acceleration command {d!r} (check the state and reference)")
-        phi, theta, psi = _floats(eta)
-        phi_c, theta_c, T = eq26(dx, dy, dz, psi, p.g, p.m)  # Eq. 26, ERRATA E8
-        if abs(phi_c) > g.tilt_max or abs(theta_c) > g.tilt_max:
-            phi_c = min(max(phi_c, -g.tilt_max), g.tilt_max)
-            theta_c = min(max(theta_c, -g.tilt_max), g.tilt_max)
-            T = thrust_along(dx, dy, dz, phi_c, theta_c, psi, p.m, p.g)  # Eq. 26's T at the limited attitude
-        if self._prev is None:
-            phi_c_dot = theta_c_dot = 0.0
-        else:
-            phi_c_dot = (phi_c - self._prev[0]) / dt
-            theta_c_dot = (theta_c - self._prev[1]) / dt
-        self._prev = (phi_c, theta_c)
-        e_phi, e_theta = phi_c - phi, theta_c - theta
-        i_phi = i_theta = 0.0
-        if g.K_att_I > 0.0:
-            lim = g.att_integral_limit
-            ai = self.att_integral
-            ai[0] = min(max(ai[0] + e_phi * dt, -lim), lim)
-            ai[1] = min(max(ai[1] + e_theta * dt, -lim), lim)
-            i_phi, i_theta = g.K_att_I * ai[0], g.K_att_I * ai[1]
-        dphi, dtheta, dpsi = _floats(eta_dot)
-        tau = np.array(
-            [
-                (g.K_phi_P * e_phi + i_phi + g.K_phi_D * (phi_c_dot - dphi)) * p.Ixx,  # Eq. 30 (+ Eq. 22's I)
-                (g.K_theta_P * e_theta + i_theta + g.K_theta_D * (theta_c_dot - dtheta)) * p.Iyy,
-                (g.K_psi_P * wrap_pi(psi_d - psi) + g.K_psi_D * (psi_dot_d - dpsi)) * p.Izz,
-            ]
-        )
-        return ControlOutput(float(T), tau, phi_c, theta_c, np.array(d), phi_c_dot, theta_c_dot)
+        check_dt(dt)
+        out = np.empty(OUT_SIZE)
+        dphi, dtheta, dpsi = _vec3(eta_dot).tolist()
+        code = integrated_pd_update(float(dt), _vec3(xi), _vec3(xi_dot), _vec3(xi_ddot), _vec3(eta), dphi, dtheta, dpsi,
+                                    _vec3(ref_pos), _vec3(ref_vel), _vec3(ref_acc), float(psi_d), float(psi_dot_d),
+                                    self.packed_gains, pack_vehicle(p), self.state, out)  # fmt: skip
+        if code == NONFINITE_D:
+            raise nonfinite_d_error(out)
+        return ControlOutput(float(out[O_T]), out[O_TAU : O_TAU + 3].copy(), float(out[O_PHI_C]), float(out[O_THETA_C]),
+                             out[O_D : O_D + 3].copy(), float(out[O_PHI_C_DOT]), float(out[O_THETA_C_DOT]))  # fmt: skip
+
+    @property
+    def att_integral(self) -> np.ndarray:
+        """The roll and pitch error integrals, rad s."""
+        return self.state[S_ATT_INT : S_ATT_INT + 2].copy()
 
     @property
     def integral(self) -> np.ndarray:
         """The position-error integrals (x, y, z), m s."""
-        return np.array(self._integral)
+        return self.state[S_INT : S_INT + 3].copy()

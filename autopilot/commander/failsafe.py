@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Iterator, Protocol
+from typing import TYPE_CHECKING, Iterator, NamedTuple, Protocol
 
 from autopilot.commander.landed import LandedState
 from autopilot.commander.modes import MODE_TABLE, FlightMode
@@ -64,9 +64,8 @@ class Decision:
     breach stops short of the fence; None: the action starts where the vehicle is."""
 
 
-@dataclass(frozen=True)
-class FailsafeInputs:
-    """What every failsafe sees when it is checked."""
+class FailsafeInputs(NamedTuple):
+    """What every failsafe sees when it is checked (immutable; a NamedTuple: one is made every armed step)."""
 
     est: Estimate
     """The latest estimate, on the flight clock."""
@@ -95,11 +94,14 @@ class FailsafeRegistry:
 
     def __init__(self) -> None:
         self._failsafes: dict[str, Failsafe] = {}
+        self._checks: tuple = ()
+        """The registered failsafes' bound ``check`` methods, in order (looked up once, not every step)."""
 
     def add(self, failsafe: Failsafe) -> None:
         if failsafe.name in self._failsafes:
             raise ValueError(f"a failsafe named {failsafe.name!r} is registered already")
         self._failsafes[failsafe.name] = failsafe
+        self._checks = (*self._checks, failsafe.check)
 
     def __getitem__(self, name: str) -> Failsafe:
         return self._failsafes[name]
@@ -109,7 +111,12 @@ class FailsafeRegistry:
 
     def check(self, inputs: FailsafeInputs) -> list[Decision]:
         """Every registered failsafe's decision for this step, in registry order."""
-        return [d for d in (f.check(inputs) for f in self._failsafes.values()) if d is not None]
+        decisions = []
+        for check in self._checks:
+            d = check(inputs)
+            if d is not None:
+                decisions.append(d)
+        return decisions
 
 
 class OffboardLoss:

@@ -31,7 +31,8 @@ class FlightClock:
             self._last_t_us = est.t_us
             if self._epoch_us is None:
                 self._epoch_us = est.t_us
-            est = est._replace(t=(est.t_us - self._epoch_us) * 1e-6)
+            # est._replace(t=...) without its keyword machinery (this runs every control step).
+            est = tuple.__new__(type(est), ((est.t_us - self._epoch_us) * 1e-6, *est[1:]))
         dt = FIRST_STEP_S if self._t_prev is None else max(est.t - self._t_prev, 1e-6)
         self._t_prev = est.t
         return est, dt

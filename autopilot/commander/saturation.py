@@ -12,7 +12,7 @@ to brake the descent).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from autopilot.control.allocation import Allocation
 from autopilot.events import MAV_SEVERITY_WARNING, StatusText
@@ -27,9 +27,8 @@ MAX_GAP_S = 0.1
 """A longer time between two steps, s, (or a first step) starts the low-pass afresh."""
 
 
-@dataclass(frozen=True)
-class SaturationState:
-    """What the monitor remembers between control steps."""
+class SaturationState(NamedTuple):
+    """What the monitor remembers between control steps (immutable; a NamedTuple: one is made every step)."""
 
     count: int = 0
     """Control steps whose thrust and torques the rotors could not all deliver (Eq. 24 infeasible)."""
@@ -50,15 +49,15 @@ def track_saturation(state: SaturationState, t: float, alloc: Allocation, flying
     last = state.t_last
     if last is None or not 0.0 < t - last <= MAX_GAP_S:
         # The first step after arming, or after a gap: start afresh.
-        return replace(state, count=count, level=0.0, t_last=t), None
+        return SaturationState(count, 0.0, t, state.told_at), None
     thrust_short = alloc.thrust_clipped and alloc.T_requested > alloc.T  # more thrust asked than exists
     counts = alloc.saturated and (flying or thrust_short)
     a = min(1.0, (t - last) / SATURATION_TAU_S)
     level = state.level + a * (float(counts) - state.level)
-    state = replace(state, count=count, level=level, t_last=t)
+    state = SaturationState(count, level, t, state.told_at)
     if level < SATURATION_SHARE or t - state.told_at < WARNING_INTERVAL_S:
         return state, None
     # ERRATA: the paper's missing "best feasible torques": say which demand was given up.
     given_up = "thrust" if alloc.thrust_clipped else ("roll/pitch" if alloc.roll_pitch_scale < 1.0 else "yaw")
     text = f"Rotors saturated: {given_up} reduced (yaw {alloc.yaw_scale:.0%}, roll/pitch {alloc.roll_pitch_scale:.0%})"
-    return replace(state, told_at=t), StatusText(MAV_SEVERITY_WARNING, text)
+    return state._replace(told_at=t), StatusText(MAV_SEVERITY_WARNING, text)

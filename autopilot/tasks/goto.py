@@ -42,4 +42,7 @@ class Goto:
         return Reference(pos, vel, acc, self.psi)
 
     def update(self, est: Estimate) -> bool:
-        return float(np.linalg.norm(est.xi - self.target)) <= self.radius
+        off = est.xi - self.target
+        # |off| as np.linalg.norm computes it (the square root of the BLAS dot product, bit for bit),
+        # without its dispatch: this runs every control step.
+        return math.sqrt(off.dot(off)) <= self.radius

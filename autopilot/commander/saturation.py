@@ -12,9 +12,8 @@ to brake the descent).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
-from autopilot.control.allocation import Allocation
 from autopilot.events import MAV_SEVERITY_WARNING, StatusText
 
 SATURATION_TAU_S = 0.5
@@ -40,7 +39,21 @@ class SaturationState(NamedTuple):
     """Flight time of the last warning, s."""
 
 
-def track_saturation(state: SaturationState, t: float, alloc: Allocation, flying: bool) -> tuple[SaturationState, StatusText | None]:
+class AllocationOutcome(Protocol):
+    """What the monitor reads of a step's allocation (``control.allocation.Allocation``, or the flight
+    step's ``control.control_step.StepResult``)."""
+
+    T: float
+    """Achieved thrust, N."""
+    T_requested: float
+    """Requested thrust, N."""
+    saturated: bool
+    yaw_scale: float
+    roll_pitch_scale: float
+    thrust_clipped: bool
+
+
+def track_saturation(state: SaturationState, t: float, alloc: AllocationOutcome, flying: bool) -> tuple[SaturationState, StatusText | None]:
     """The monitor after the allocation of the step at flight time t, s, and the warning to give, if any.
 
     ``flying``: the vehicle is in the air or taking off (landed state IN_AIR or TAKEOFF).

@@ -101,7 +101,7 @@ def _scale_interval(base: np.ndarray, delta: np.ndarray, upper: float) -> tuple[
 
 
 @njit(cache=True, error_model="numpy")
-def _allocate_one(T, tau_phi, tau_theta, tau_psi, k, l, b, w_max):  # noqa: E741
+def allocate_one(T, tau_phi, tau_theta, tau_psi, k, l, b, w_max):  # noqa: E741
     """The allocation of ``allocate``: (w (4,), T, tau (3,), yaw_scale, roll_pitch_scale, thrust_clipped)."""
     upper = w_max * w_max
     T_ach = min(max(T, 0.0), 4.0 * k * upper)
@@ -136,18 +136,10 @@ def _allocate_one(T, tau_phi, tau_theta, tau_psi, k, l, b, w_max):  # noqa: E741
 
 
 @njit(cache=True, error_model="numpy")
-def allocation_fields(T, tau_phi, tau_theta, tau_psi, tau_requested, k, l, b, w_max):  # noqa: E741
-    """``_allocate_one`` as the fields of ``Allocation``, in its order (a tuple: the caller makes the NamedTuple
-    with ``tuple.__new__``, which compiled code cannot); ``tau_requested`` is the (3,) array of the request."""
-    w, T_ach, tau_ach, s_yaw, s_rp, clipped = _allocate_one(T, tau_phi, tau_theta, tau_psi, k, l, b, w_max)
-    return w, T_ach, tau_ach, T, tau_requested, clipped or s_yaw < 1.0 or s_rp < 1.0, s_yaw, s_rp, clipped
-
-
-@njit(cache=True, error_model="numpy")
 def _allocate_rows(T, tau, k, l, b, w_max, w, T_out, tau_out, scales, clipped):  # noqa: E741
-    """``_allocate_one`` for each row of (T, tau), into the output arrays."""
+    """``allocate_one`` for each row of (T, tau), into the output arrays."""
     for n in range(T.shape[0]):
-        w_n, T_n, tau_n, s_yaw, s_rp, clip_n = _allocate_one(T[n], tau[n, 0], tau[n, 1], tau[n, 2], k, l, b, w_max)
+        w_n, T_n, tau_n, s_yaw, s_rp, clip_n = allocate_one(T[n], tau[n, 0], tau[n, 1], tau[n, 2], k, l, b, w_max)
         w[n] = w_n
         T_out[n] = T_n
         tau_out[n] = tau_n
@@ -189,4 +181,15 @@ def allocate(T: float, tau: np.ndarray, p: VehicleParams) -> Allocation:
     t0, t1, t2 = float(tau[0]), float(tau[1]), float(tau[2])
     if not all(math.isfinite(v) for v in (T, t0, t1, t2)):
         raise ValueError(f"allocate: thrust and torques must be finite, got T = {T!r}, tau = {tau!r}")
-    return tuple.__new__(Allocation, allocation_fields(T, t0, t1, t2, tau.copy(), p.k, p.l, p.b, p.w_max))
+    w, T_ach, tau_ach, s_yaw, s_rp, clipped = allocate_one(T, t0, t1, t2, p.k, p.l, p.b, p.w_max)
+    return Allocation(
+        w=w,
+        T=T_ach,
+        tau=tau_ach,
+        T_requested=T,
+        tau_requested=tau.copy(),
+        saturated=bool(clipped or s_yaw < 1.0 or s_rp < 1.0),
+        yaw_scale=s_yaw,
+        roll_pitch_scale=s_rp,
+        thrust_clipped=bool(clipped),
+    )

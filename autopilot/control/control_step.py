@@ -2,20 +2,23 @@
 
 Euler-angle rates from the body rates (Eq. 4), the integrated PD controller (Eq. 29 -> 26 -> 30,
 ``integrated_pd.integrated_pd_update``) and the feasible allocation (Eq. 24,
-``allocation.allocation_fields``): the same compiled functions ``IntegratedPD.update`` and ``allocate``
-run, composed so that a 250 Hz step crosses from Python into compiled code once (every crossing
-costs about a microsecond of argument checking). Bit for bit the computation of the uncompiled step
-it replaces: the same operations in the same order, and the same libm sin/cos/tan.
+``allocation.allocate_one``): the same compiled functions ``IntegratedPD.update`` and ``allocate``
+run, composed so that a 250 Hz step crosses from Python into compiled code once. Every crossing
+costs about a microsecond of argument checking and every array handed back half a microsecond, so
+the rotor speeds are written into an array the caller made and the rest comes back as floats.
+Bit for bit the computation of the uncompiled step it replaces: the same operations in the same
+order, and the same libm sin/cos/tan.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from autopilot.control.allocation import Allocation, allocation_fields
+from autopilot.control.allocation import allocate_one
 from autopilot.control.integrated_pd import (
     NONFINITE_D,
     O_T,
@@ -35,6 +38,26 @@ NONFINITE_ALLOCATION = 2
 """Return code of ``_step``: the thrust or a torque is not finite (no allocation made)."""
 
 
+class StepResult(NamedTuple):
+    """One control step's rotor command and how feasible the controller's request was (``Allocation``'s
+    fields the flight step uses; a NamedTuple: one is made every control step)."""
+
+    w: np.ndarray
+    """Rotor speeds, rad/s, shape (4,), each in [0, w_max]."""
+    T: float
+    """Achieved total thrust, N (Eq. 7 of w)."""
+    T_requested: float
+    """Thrust the controller asked for, N."""
+    saturated: bool
+    """True if the request was not feasible and something was given up."""
+    yaw_scale: float
+    """Fraction of the requested yaw torque achieved, in [0, 1]."""
+    roll_pitch_scale: float
+    """Fraction of the requested roll/pitch torque vector achieved, in [0, 1]."""
+    thrust_clipped: bool
+    """True if the requested thrust itself was outside [0, 4 k w_max^2]."""
+
+
 @njit(cache=True, error_model="numpy")
 def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
     """eta_dot = W_eta^-1 nu (Eq. 4) on floats: (phi_dot, theta_dot, psi_dot), rad/s, from the body rates."""
@@ -43,18 +66,20 @@ def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple
 
 
 @njit(cache=True, error_model="numpy")
-def _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out):
-    """Eq. 4 -> integrated PD -> Eq. 24: (code, Allocation's fields); code 0, NONFINITE_D or NONFINITE_ALLOCATION."""
+def _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w):
+    """Eq. 4 -> integrated PD -> Eq. 24, the rotor speeds into ``w``: (code, T, T_requested, saturated,
+    yaw_scale, roll_pitch_scale, thrust_clipped); code 0, NONFINITE_D or NONFINITE_ALLOCATION."""
     dphi, dtheta, dpsi = euler_rates(eta[0], eta[1], nu[0], nu[1], nu[2])  # Eq. 4
     code = integrated_pd_update(dt, xi, xi_dot, xi_ddot, eta, dphi, dtheta, dpsi, pos, vel, acc, psi_d, 0.0,
                                 gains, veh, state, out)  # fmt: skip
     T, t0, t1, t2 = out[O_T], out[O_TAU], out[O_TAU + 1], out[O_TAU + 2]
-    tau_req = out[O_TAU : O_TAU + 3].copy()
     if code == 0 and not (math.isfinite(T) and math.isfinite(t0) and math.isfinite(t1) and math.isfinite(t2)):
         code = NONFINITE_ALLOCATION
     if code != 0:
-        return code, (np.zeros(4), 0.0, np.zeros(3), 0.0, tau_req, True, 0.0, 0.0, True)
-    return 0, allocation_fields(T, t0, t1, t2, tau_req, veh[V_K], veh[V_L], veh[V_B], veh[V_WMAX])  # Eq. 24
+        return code, 0.0, T, True, 0.0, 0.0, True
+    speeds, T_ach, _, s_yaw, s_rp, clipped = allocate_one(T, t0, t1, t2, veh[V_K], veh[V_L], veh[V_B], veh[V_WMAX])
+    w[:] = speeds  # Eq. 24
+    return 0, T_ach, T, clipped or s_yaw < 1.0 or s_rp < 1.0, s_yaw, s_rp, clipped
 
 
 class ControlStep:
@@ -66,7 +91,7 @@ class ControlStep:
         """``integrated_pd.pack_vehicle`` of the vehicle model the autopilot believes."""
         self._out = np.empty(OUT_SIZE)
 
-    def __call__(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d: float) -> Allocation:
+    def __call__(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d: float) -> StepResult:
         """One step of dt seconds: the estimate (m, m/s, m/s^2, rad, body rates rad/s) and the reference
         (3-tuples pos, vel, acc in m, m/s, m/s^2; yaw rad) -> the feasible allocation of the PD's command.
 
@@ -75,11 +100,13 @@ class ControlStep:
         """
         check_dt(dt)
         pd = self.pd
-        code, fields = _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains, self.vehicle,
-                             pd.state, self._out)  # fmt: skip
-        if code == NONFINITE_D:
-            raise nonfinite_d_error(self._out)
-        if code == NONFINITE_ALLOCATION:
-            T, tau = fields[3], fields[4]
-            raise ValueError(f"allocate: thrust and torques must be finite, got T = {T!r}, tau = {tau!r}")
-        return tuple.__new__(Allocation, fields)  # the kernel returns the fields in Allocation's order
+        out = self._out
+        w = np.empty(4)
+        code, *rest = _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains, self.vehicle,
+                            pd.state, out, w)  # fmt: skip
+        if code:
+            if code == NONFINITE_D:
+                raise nonfinite_d_error(out)
+            tau = out[O_TAU : O_TAU + 3]
+            raise ValueError(f"allocate: thrust and torques must be finite, got T = {rest[1]!r}, tau = {tau!r}")
+        return tuple.__new__(StepResult, (w, *rest))

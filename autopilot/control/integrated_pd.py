@@ -147,7 +147,9 @@ GAINS_SIZE = 24
 V_M, V_G, V_AX, V_AY, V_AZ, V_IXX, V_IYY, V_IZZ, V_K, V_L, V_B, V_WMAX = range(12)
 VEHICLE_SIZE = 12
 # of the controller state (``IntegratedPD.state``):
-S_INT, S_ATT_INT, S_PREV, S_HAS_PREV = 0, 3, 5, 7  # position integral (3), roll/pitch integral (2), previous phi_c, theta_c (2), flag
+# position-error integral (3), roll and pitch error integrals (2), previous phi_c and theta_c (2), and whether
+# there is a previous command (1.0) or not (0.0: the first update after ``reset``).
+S_INT, S_ATT_INT, S_PREV, S_HAS_PREV = 0, 3, 5, 7
 STATE_SIZE = 8
 # of the update's output array:
 O_T, O_TAU, O_PHI_C, O_THETA_C, O_D, O_PHI_C_DOT, O_THETA_C_DOT = 0, 1, 4, 5, 6, 9, 10
@@ -188,7 +190,8 @@ def integrated_pd_update(dt, xi, xi_dot, xi_ddot, eta, dphi, dtheta, dpsi, pos, 
     feedforward = gains[_FF] != 0.0
     for i in range(3):
         e = pos[i] - xi[i]
-        di = gains[_KP + i] * e + gains[_KD + i] * (vel[i] - xi_dot[i]) + gains[_KDD + i] * (acc[i] - xi_ddot[i])  # Eq. 29
+        kp, kd, kdd = gains[_KP + i], gains[_KD + i], gains[_KDD + i]
+        di = kp * e + kd * (vel[i] - xi_dot[i]) + kdd * (acc[i] - xi_ddot[i])  # Eq. 29
         if integrating:
             # Clamping anti-windup: the integral cannot store more than integral_limit (m s) per axis.
             state[S_INT + i] = min(max(state[S_INT + i] + e * dt, -lim), lim)
@@ -221,7 +224,8 @@ def integrated_pd_update(dt, xi, xi_dot, xi_ddot, eta, dphi, dtheta, dpsi, pos, 
         state[S_ATT_INT + 1] = min(max(state[S_ATT_INT + 1] + e_theta * dt, -lim), lim)
         i_phi, i_theta = k_att_i * state[S_ATT_INT], k_att_i * state[S_ATT_INT + 1]
     out[O_T] = T
-    out[O_TAU] = (gains[_PHI_P] * e_phi + i_phi + gains[_PHI_D] * (phi_c_dot - dphi)) * veh[V_IXX]  # Eq. 30 (+ Eq. 22's I)
+    # Eq. 30 (+ Eq. 22's I)
+    out[O_TAU] = (gains[_PHI_P] * e_phi + i_phi + gains[_PHI_D] * (phi_c_dot - dphi)) * veh[V_IXX]
     out[O_TAU + 1] = (gains[_THETA_P] * e_theta + i_theta + gains[_THETA_D] * (theta_c_dot - dtheta)) * veh[V_IYY]
     out[O_TAU + 2] = (gains[_PSI_P] * wrap_pi(psi_d - psi) + gains[_PSI_D] * (psi_dot_d - dpsi)) * veh[V_IZZ]
     out[O_PHI_C], out[O_THETA_C], out[O_PHI_C_DOT], out[O_THETA_C_DOT] = phi_c, theta_c, phi_c_dot, theta_c_dot

@@ -239,6 +239,7 @@ class Leg:
         object.__setattr__(self, "_unit_py", tuple(self._unit.tolist()))  # type: ignore[attr-defined]
         object.__setattr__(self, "_start_py", tuple(start.tolist()))
         object.__setattr__(self, "_end_py", tuple(end.tolist()))
+        object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
 
     @classmethod
     def plan(cls, start, end, t0: float, v_max: float, a_max: float, j_max: float | None = None) -> "Leg":
@@ -257,7 +258,7 @@ class Leg:
     @property
     def t_end(self) -> float:
         """Time at which the leg is complete, s."""
-        return self.t0 + self.profile.duration
+        return self._t_end  # type: ignore[attr-defined]
 
     @property
     def direction(self) -> np.ndarray:
@@ -277,7 +278,7 @@ class Leg:
     def motion(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
         """(pos, vel, acc) at time t as plain float 3-tuples: ``reference`` without arrays, for a 250 Hz loop."""
         t = float(t)
-        if t >= self.t_end:
+        if t >= self._t_end:  # type: ignore[attr-defined]
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         s, v, a, _, _ = self.profile.at(t - self.t0)

@@ -169,6 +169,9 @@ class LoopStats:
 class AutopilotApp:
     """The autopilot process: owns the sockets, the flight controller and the protocols."""
 
+    reboot_request: Any = None
+    """The accepted MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (autopilot.reset.RebootRequest) that ended the loop, if any."""
+
     def __init__(self, config: AppConfig, err: TextIO | None = None) -> None:
         """Open everything; ValueError/OSError (with a clear message) if a link or folder cannot be opened."""
         self.config = config
@@ -231,7 +234,7 @@ class AutopilotApp:
         self.commands = CommandProtocol(self.flight, self.store, self.telemetry, self.send, self.links.broadcast,
                                         self.sysid, COMPONENT_ID, self.profile,
                                         on_params_reset=self._params_reset,
-                                        inject_failure=self.sim.inject_failure)  # fmt: skip
+                                        inject_failure=self.sim.inject_failure, reboot=self._reboot)  # fmt: skip
         if len(self.missions.mission.items) > 0:
             self.flight.set_mission(self.missions.mission)
         self.geofence.set_fence(self.missions.fence)  # the stored fence and rally points
@@ -491,6 +494,16 @@ class AutopilotApp:
         if self._position_valid and not valid and self.flight.armed:
             self.flight.position_lost()
         self._position_valid = valid
+
+    def _reboot(self, cmd: Any, link: Link) -> Any:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: accepted, the loop ends and the start-up runs again (autopilot.reset)."""
+        from autopilot import reset
+
+        request, result = reset.accept(cmd.p1, cmd.p3, cmd.p4, cmd.p5, cmd.p6, self.flight.armed)
+        if request is not None:
+            self.reboot_request = request
+            reset.quiesce(self)
+        return result
 
     def _sim_restarted(self) -> None:
         # A new simulator run (its clock went back): the vehicle is where that run put it, not where

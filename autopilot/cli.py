@@ -133,7 +133,29 @@ def main(argv: list[str] | None = None) -> int:
                         format="quad-autopilot: %(levelname)s: %(message)s")  # fmt: skip
 
     # Imported here: the flight code (numba kernels) loads only when there is something to run.
-    from autopilot.app import AppConfig, AutopilotApp
+    from autopilot.app import AppConfig
+
+    config = AppConfig(
+        instance=args.instance, endpoints=tuple(endpoints), profile=args.autopilot, state_dir=args.state_dir,
+        sim_port=args.sim_port if args.sim_port is not None else SITL_BASE_PORT + args.instance,
+    )  # fmt: skip
+    while True:  # a MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN ends a run; the start-up then runs again (autopilot.reset)
+        status, reboot = _run(args, config, trusted)
+        if reboot is None:
+            return status
+        if reboot.simulator:
+            from autopilot.reset import reboot_simulator
+
+            result = reboot_simulator(config.sim_host, config.sitl_port, config.sysid, reboot)
+            if result != 0:  # MAV_RESULT_ACCEPTED
+                print(f"quad-autopilot: the simulator did not accept the reboot (result {result}); "
+                      "starting again on its current run", file=sys.stderr, flush=True)  # fmt: skip
+        print("quad-autopilot: rebooting", file=sys.stderr, flush=True)
+
+
+def _run(args: argparse.Namespace, config, trusted) -> tuple[int, object]:
+    """One start-up and run of the autopilot, as the command line says: (exit status, the reboot that ended it or None)."""
+    from autopilot.app import AutopilotApp
 
     if args.wipe:
         from autopilot.app import default_state_dir
@@ -142,18 +164,14 @@ def main(argv: list[str] | None = None) -> int:
             wiped = wipe_state(args.state_dir if args.state_dir is not None else default_state_dir(args.instance))
         except OSError as exc:
             print(f"quad-autopilot: error: --wipe: {exc}", file=sys.stderr)
-            return 1
+            return 1, None
         print(f"quad-autopilot: wiped: {', '.join(wiped) or 'nothing stored'}; starting from defaults",
               file=sys.stderr, flush=True)  # fmt: skip
-    config = AppConfig(
-        instance=args.instance, endpoints=tuple(endpoints), profile=args.autopilot, state_dir=args.state_dir,
-        sim_port=args.sim_port if args.sim_port is not None else SITL_BASE_PORT + args.instance,
-    )  # fmt: skip
     try:
         app = AutopilotApp(config)
     except (OSError, ValueError) as exc:
         print(f"quad-autopilot: error: {exc}", file=sys.stderr)
-        return 1
+        return 1, None
     signing = _enable_signing(app, trusted, enabled=not args.no_signing)
     print(app.describe(), file=sys.stderr, flush=True)
     print(_signing_line(app, signing), file=sys.stderr, flush=True)
@@ -163,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{sim.duplicates} re-sent, {sim.malformed} malformed, {sim.reconnects} (re)connections; "
           f"ground-station links: {app.links.malformed} malformed packets dropped", file=sys.stderr, flush=True)
     print(f"quad-autopilot: signing: {signing.stats.summary()}", file=sys.stderr, flush=True)
-    return status
+    return status, app.reboot_request
 
 
 def _enable_signing(app, trusted, enabled: bool):

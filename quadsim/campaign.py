@@ -24,8 +24,10 @@ A campaign is a scenario file (``sitl.scenario``: the timed disturbances every r
 
 Run i gets its simulator seed and its parameter draws from child i of one
 ``numpy.random.SeedSequence(seed)``, so a run's values depend only on the base seed and i (not on
-the number of runs or the order they finish in). Each run is ``quadsim.fly.fly_mission`` on its
-own vehicle pair on a free instance, in parallel local processes (``--jobs``) or on a Dask
+the number of runs or the order they finish in). Each run is ``quadsim.fly.fly_mission`` on a
+vehicle pair of its worker (``VehiclePool``: one pair per job on a free instance and its own core,
+started once and reset between runs, which flies as a new pair but spends the run's time flying,
+not starting processes), in parallel local processes (``--jobs``) or on a Dask
 cluster (``--scheduler tcp://HOST:PORT``). Both go through the same code: a worker may be another
 machine, so each task carries the mission's and the scenario's text (not their paths); the worker
 writes them into a temporary folder of its own, flies there, and sends back the summary, the
@@ -38,6 +40,7 @@ run, the ``quad-sim fly`` command that flies that run again on its own.
 
 from __future__ import annotations
 
+import atexit
 import difflib
 import json
 import math
@@ -46,6 +49,7 @@ import shutil
 import signal
 import sys
 import tempfile
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
@@ -56,7 +60,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from tqdm import tqdm
 
-from quadsim.fly import FlightSummary, fly_mission, plot_path
+from quadsim.fly import DEFAULT_ARM_AT_S, FlightSummary, fly_mission, plot_path
 
 DEFAULT_OUT = Path("out/campaign")
 TRACK_POINTS = 2000
@@ -137,6 +141,8 @@ class RunSpec:
     """The mission file's content: the worker flies a copy of it."""
     scenario_text: str = ""
     """The scenario file's content, likewise."""
+    fresh_vehicle: bool = False
+    """Fly on a new pair of processes instead of the worker's pair, reset (the same flight, slower)."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,8 @@ class RunResult:
     """Down-sampled flown track: t (s), north, east, down (m)."""
     files: tuple[tuple[str, bytes], ...] = ()
     """The flight's files (path relative to the run's folder, content), written by the client into ``spec.out_dir``."""
+    vehicle_wall_s: float = 0.0
+    """Wall seconds the run spent starting, resetting, pausing and stopping vehicle processes (not flying)."""
 
 
 # --- the campaign file --------------------------------------------------------------------------------
@@ -341,12 +349,63 @@ def plan_runs(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int |
 # --- running ---------------------------------------------------------------------------------------------
 
 
+class VehiclePool:
+    """This worker process's resettable vehicle pairs: one per run in progress, reused for the next runs.
+
+    A run takes an idle pair started with its speed-up (or starts one) and gives it back after a
+    completed flight; ``fly_mission`` resets it to the run's seed and scenario (autopilot.reset,
+    sitl.reset), which flies bit for bit as a new pair. A pair whose flight did not complete (it
+    may still be flying) or failed is stopped: the next run starts a new one. Thread-safe (a Dask
+    worker runs tasks in threads); the pairs are stopped at interpreter exit (VehicleProcesses).
+    """
+
+    def __init__(self) -> None:
+        self._idle: list[Any] = []
+        self._lock = threading.Lock()
+        atexit.register(self.close)
+
+    def acquire(self, speedup: float) -> tuple[Any, float]:
+        """(a started, resettable pair flying at ``speedup``, wall seconds spent starting it: 0 if reused)."""
+        from quadsim.launcher import VehicleProcesses
+
+        with self._lock:
+            for v in self._idle:
+                if v.speedup == speedup and v.check_alive() is None:
+                    self._idle.remove(v)
+                    return v, 0.0
+        v = VehicleProcesses(speedup=speedup, default_links=False, hold_at=DEFAULT_ARM_AT_S, resettable=True,
+                             announce=None)
+        v.start()
+        return v, v.lifecycle_wall_s
+
+    def release(self, vehicle: Any, reusable: bool) -> float:
+        """Give a pair back (``reusable``) or stop it; the wall seconds a stop took."""
+        if reusable and vehicle.check_alive() is None:
+            with self._lock:
+                self._idle.append(vehicle)
+            return 0.0
+        before = vehicle.lifecycle_wall_s
+        vehicle.stop()
+        return vehicle.lifecycle_wall_s - before
+
+    def close(self) -> None:
+        """Stop every idle pair."""
+        with self._lock:
+            idle, self._idle = self._idle, []
+        for v in idle:
+            v.stop()
+
+
+_POOL = VehiclePool()
+
+
 def run_one(run: RunSpec) -> RunResult:
     """Fly one run in a temporary folder of this process's machine and return everything it produced.
 
     Runs on the worker (a local process or a Dask worker, possibly on another machine): it opens no
     file of the client's, writes nothing outside its temporary folder, and never raises for a
-    failed flight (the result says what happened).
+    failed flight (the result says what happened). It flies on this process's pair from
+    ``VehiclePool``, reset, unless the run asks for a fresh one.
     """
     with tempfile.TemporaryDirectory(prefix=f"quadsim-campaign-run{run.index:03d}-") as tmp:
         work = Path(tmp)
@@ -360,13 +419,21 @@ def run_one(run: RunSpec) -> RunResult:
         flight = work / "flight"
         summary: FlightSummary | None = None
         error = ""
+        vehicle, vehicle_s = None, 0.0
         try:
+            if not run.fresh_vehicle:
+                vehicle, vehicle_s = _POOL.acquire(run.speedup)
             summary = fly_mission(mission, run.speedup, None, flight, scenario, run.seed, run.timeout_s,
-                                  params=dict(run.params), log=None)
+                                  params=dict(run.params), log=None, vehicle=vehicle)
         except Exception as exc:  # a run that cannot be set up is a failed run, not a failed campaign
             error = f"{type(exc).__name__}: {exc}"
             # Messages name the worker's copies; the user knows the files by the client's names.
             error = error.replace(str(mission), run.mission).replace(str(scenario), run.scenario)
+        finally:
+            if vehicle is not None:
+                vehicle_s += _POOL.release(vehicle, summary is not None and summary.completed)
+        if summary is not None:
+            vehicle_s += summary.vehicle_wall_s
         track = np.zeros((0, 4))
         csv_path = flight / "track.csv"
         if csv_path.is_file():
@@ -378,7 +445,7 @@ def run_one(run: RunSpec) -> RunResult:
             (flight / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2) + "\n")
         files = tuple((f.relative_to(flight).as_posix(), f.read_bytes())
                       for f in sorted(flight.rglob("*")) if f.is_file()) if flight.is_dir() else ()
-    return RunResult(run, summary, error, track, files)
+    return RunResult(run, summary, error, track, files, vehicle_s)
 
 
 def store_run(result: RunResult) -> RunResult:
@@ -687,9 +754,16 @@ def write_report(out_dir: str | Path, spec: CampaignSpec, results: Sequence[RunR
 
 
 def run_campaign(spec: CampaignSpec, out_dir: str | Path = DEFAULT_OUT, runs: int | None = None, jobs: int = 1,
-                 scheduler: str | None = None, progress: bool = True) -> tuple[bool, list[RunResult]]:
-    """Plan, run (locally or on Dask) and report; returns (all passed, results)."""
+                 scheduler: str | None = None, progress: bool = True,
+                 fresh_vehicles: bool = False) -> tuple[bool, list[RunResult]]:
+    """Plan, run (locally or on Dask) and report; returns (all passed, results).
+
+    ``fresh_vehicles``: every run starts and stops its own processes instead of resetting its
+    worker's pair (the same results, for comparison).
+    """
     planned = plan_runs(spec, out_dir, runs)
+    if fresh_vehicles:
+        planned = [replace(r, fresh_vehicle=True) for r in planned]
     if scheduler:
         results = run_dask(planned, scheduler, progress)
     else:

@@ -22,6 +22,7 @@ active comes from the vehicle's MISSION_CURRENT messages.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -305,6 +306,8 @@ class FlightSummary:
     statustexts: tuple[str, ...] = field(default=())
     notes: tuple[str, ...] = field(default=())
     """What did not go as the file asked but did not stop the flight (e.g. a geofence the vehicle refused)."""
+    vehicle_wall_s: float = 0.0
+    """Wall seconds spent starting (or resetting) and stopping (or pausing) the vehicle's processes."""
 
     @property
     def all_waypoints_reached(self) -> bool:
@@ -341,6 +344,7 @@ class FlightSummary:
             out_dir=d["out_dir"], wall_time_s=float(d.get("wall_time_s", 0.0)),
             flight_wall_s=float(d.get("flight_wall_s", 0.0)),
             statustexts=tuple(d.get("statustexts", ())), notes=tuple(d.get("notes", ())),
+            vehicle_wall_s=float(d.get("vehicle_wall_s", 0.0)),
         )
 
 
@@ -520,6 +524,7 @@ def fly_mission(
     plot: bool = True,
     autopilot: str = "px4",
     arm_at: float = DEFAULT_ARM_AT_S,
+    vehicle: VehicleProcesses | None = None,
 ) -> FlightSummary:
     """Fly the mission file (QGC WPL 110 or QGC .plan) on a new vehicle and return its FlightSummary.
 
@@ -534,6 +539,11 @@ def fly_mission(
     there until the ground station has armed, so the same seed gives the same flight in every run
     and at any speed-up (0: arm as soon as the pre-arm checks pass). Raises FlyError (or ValueError for bad arguments) when the flight cannot be
     set up; a flight that does not finish returns a summary with ``completed=False``.
+
+    ``vehicle``: fly on this started, resettable pair (``VehicleProcesses(resettable=True)``,
+    started with this speed-up, ``home``, ``autopilot``, links and ``hold_at=arm_at``) instead of
+    a new one: it is ``reset`` to ``seed`` and ``scenario`` first, which flies bit for bit as a
+    new pair, and left running afterwards (its logs of this flight are copied to ``logs/``).
     """
     say_lock = threading.Lock()  # the ground station's receiver thread reports STATUSTEXTs too
 
@@ -557,16 +567,28 @@ def fly_mission(
     def on_text(t: float, severity: int, text: str) -> None:
         say(f"[{t:7.1f} s] vehicle: {text}")
 
-    procs = VehicleProcesses(instance, speedup, home=home, seed=seed, scenario=scenario, out=out,
-                             default_links=default_links, log=out_dir / "logs", tlog=out_dir / "flight.tlog",
-                             on_statustext=on_text, autopilot=autopilot, hold_at=arm_at)
+    if vehicle is None:
+        procs = VehicleProcesses(instance, speedup, home=home, seed=seed, scenario=scenario, out=out,
+                                 default_links=default_links, log=out_dir / "logs", tlog=out_dir / "flight.tlog",
+                                 on_statustext=on_text, autopilot=autopilot, hold_at=arm_at)
+    else:
+        procs = vehicle
+        asked = (float(speedup), home, autopilot, bool(default_links), list(out), float(arm_at))
+        have = (procs.speedup, procs._home_arg, procs.autopilot, procs.default_links, procs.out, procs.hold_at)
+        if asked != have:
+            raise ValueError(f"the vehicle was started with (speedup, home, autopilot, default_links, out, hold_at) "
+                             f"= {have}, the flight asks for {asked}")
     applied: list[tuple[str, float]] = []
     completed, reason = False, ""
+    lifecycle0 = procs.lifecycle_wall_s
     try:
-        procs.start()
+        if vehicle is None:
+            procs.start()
+        else:
+            vehicle.reset(seed, scenario, tlog=out_dir / "flight.tlog", on_statustext=on_text)
     except VehicleStartError as exc:
         raise FlyError(str(exc)) from exc
-    with procs:
+    with procs if vehicle is None else contextlib.nullcontext(procs):
         gcs = procs.gcs
         assert gcs is not None
         try:
@@ -640,6 +662,9 @@ def fly_mission(
         timeline = gcs.timeline
         reached = gcs.reached
         texts = tuple(f"{t:.1f} s: {text}" for t, _, text in gcs.statustexts)
+        if vehicle is not None:
+            vehicle.pause()
+            vehicle.copy_run_logs(out_dir / "logs")
     landings = [t for t, kind, v in timeline if kind == "landed" and v == 1 and t > start_s]
     end_s = landings[-1] if (completed and lands and landings) else end_wall_sim
     figures, active, err = analyse(track, timeline, reached, items, plan, start_s, end_s)
@@ -647,7 +672,7 @@ def fly_mission(
         mission=str(mission_path), completed=completed, reason=reason, instance=procs.instance, seed=seed,
         speedup=float(speedup), params=tuple(applied), planned_path=tuple(map(_tup, planned_polyline(plan))),
         out_dir=str(out_dir), wall_time_s=time.monotonic() - wall0, flight_wall_s=flight_wall, statustexts=texts,
-        notes=uploaded.refused,
+        notes=uploaded.refused, vehicle_wall_s=procs.lifecycle_wall_s - lifecycle0,
         **figures,
     )
     write_track_csv(out_dir / "track.csv", track, active, err, plan)

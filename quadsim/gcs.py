@@ -331,6 +331,13 @@ class GroundStation:
                 self._tlog.close()
                 self._tlog = None
 
+    def end_tlog(self) -> None:
+        """Close the telemetry log now; the ground station goes on listening (and writes no log)."""
+        with self._tlog_lock:
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+
     def __enter__(self) -> "GroundStation":
         return self
 

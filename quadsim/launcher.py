@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from collections import deque
 from pathlib import Path
 from typing import IO, Callable, Sequence
@@ -36,6 +37,12 @@ try:
     import fcntl
 except ImportError:  # pragma: no cover - Windows: no cross-process reservation
     fcntl = None  # type: ignore[assignment]
+
+_MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
+"""common.xml: what ground stations send to reboot a vehicle."""
+
+_PAUSE_HOLD_S = 0.001
+"""SIM_HOLD_T of a paused pair: a time already passed, so the simulation holds at once."""
 
 MAX_INSTANCE = 254
 """System id N + 1 must fit MAVLink's 1..255."""
@@ -139,6 +146,32 @@ class _InstanceLock:
             f.close()  # the holder released and deleted it meanwhile: lock the current file
         return False
 
+    def choose_core(self, cores: Sequence[int]) -> int:
+        """The core of ``cores`` the fewest other reserved instances run on (ties: by instance number); recorded in the lock file.
+
+        Pairs of parallel processes (campaign jobs, tests side by side) then spread over the cores
+        instead of sharing one by the chance of their instance numbers. The choice is made under one
+        lock for all quad-sim processes, so two starting together see each other's.
+        """
+        first = cores[self.instance % len(cores)]
+        if fcntl is None or self._file is None:
+            return first
+        loads = {c: 0 for c in cores}
+        with open(Path(tempfile.gettempdir()) / "quadsim-cores.lock", "ab") as guard:
+            fcntl.flock(guard.fileno(), fcntl.LOCK_EX)
+            for path in Path(tempfile.gettempdir()).glob("quadsim-instance-*.lock"):
+                if path == self.path:
+                    continue
+                core = _held_core(path)
+                if core in loads:
+                    loads[core] += 1
+            order = cores[cores.index(first):] + cores[:cores.index(first)]
+            chosen = min(order, key=lambda c: loads[c])
+            self._file.truncate(0)
+            self._file.write(str(chosen).encode())
+            self._file.flush()
+        return chosen
+
     def release(self) -> None:
         if self._file is not None:
             try:
@@ -147,6 +180,20 @@ class _InstanceLock:
                 pass
             self._file.close()  # closing drops the flock
             self._file = None
+
+
+def _held_core(path: Path) -> int | None:
+    """The core recorded in another process's instance lock file, None if nobody holds it (or none is recorded)."""
+    try:
+        with open(path, "rb") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:  # held: its owner runs a vehicle
+                text = f.read().decode(errors="replace").strip()
+                return int(text) if text.isdigit() else None
+            return None  # left behind by a killed process (closing drops the lock just taken)
+    except OSError:
+        return None
 
 
 def _reserve(instance: int | None) -> _InstanceLock:
@@ -217,7 +264,9 @@ class VehicleProcesses:
     ``autopilot``: "px4" or "generic" (quad-autopilot --autopilot). ``wipe``: start from default
     parameters and no mission (quad-autopilot --wipe; sim_vehicle.py -w), clearing ``state_dir``.
     ``announce``: where a notice goes when the start will compile the kernels (default stderr;
-    None: silent).
+    None: silent). ``resettable``: the pair can be ``reset`` between flights (the autopilot runs
+    with ``--wipe``, so every start and reset begins from defaults, and the simulator reads its
+    scenario from a file of the pair's own, which a reset rewrites).
     """
 
     def __init__(
@@ -242,6 +291,7 @@ class VehicleProcesses:
         wipe: bool = False,
         announce: Callable[[str], None] | None = _to_stderr,
         hold_at: float = 0.0,
+        resettable: bool = False,
     ) -> None:
         if not speedup >= 0:
             raise ValueError(f"speedup must be >= 0, got {speedup!r}")
@@ -276,6 +326,17 @@ class VehicleProcesses:
         self.pin_cpu = pin_cpu
         self.wipe = wipe
         self._announce = announce
+        self.resettable = resettable
+        self._scenario_copy: Path | None = None
+        """A resettable pair's scenario file (what the simulator re-reads at a reboot)."""
+        self._log_marks: dict[str, int] = {}
+        """Size of each process's log at the last reset: where the current run's lines begin."""
+        self.resets = 0
+        """Resets since the start."""
+        self.lifecycle_wall_s = 0.0
+        """Wall seconds spent in ``start``, ``reset``, ``pause`` and ``stop`` so far (not flying)."""
+        self._core: int | None = None
+        """The CPU core both processes run on (``pin_cpu``)."""
         self._lock: _InstanceLock | None = None
         self._procs: dict[str, subprocess.Popen] = {}
         self._temp_dirs: list[Path] = []
@@ -311,43 +372,140 @@ class VehicleProcesses:
         if self._lock is not None:
             raise RuntimeError("VehicleProcesses already started")
         atexit.register(self.stop)
+        t0 = time.monotonic()
         try:
             self._lock = _reserve(self._requested_instance)
             self.instance = self._lock.instance
             self.log_dir = self._log_arg or self._temp_dir("log")
             self.log_dir.mkdir(parents=True, exist_ok=True)
             self.state_dir = self._state_arg or self._temp_dir("state")
-            speed = self.speedup
-            self.gcs = GroundStation(
-                target_system=self.sysid,
-                tlog=self._tlog,
-                health_check=self.check_alive,
-                min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
-                on_statustext=self._on_statustext,
-            )
+            if self.resettable:
+                self._scenario_copy = self._temp_dir("boot") / "scenario.toml"
+                self._write_scenario(self.scenario)
+            self.gcs = self._ground_station()
             cold = not warmup.cache_is_warm()
             if cold and self._announce is not None:
                 self._announce(warmup.cold_start_notice())
             self._spawn("sitl", self._sitl_args())
             self._spawn("autopilot", self._autopilot_args(self.gcs.port))
-            self.gcs.wait_heartbeat(self.ready_timeout)
-            if cold:
-                # Both processes have compiled their start-up kernels; the flight's few remaining
-                # ones compile in a few seconds at the first take-off.
-                warmup.mark_warm()
-            # The autopilot owns the SIM_* parameters and sends them all to the simulator when the
-            # link comes up, SIM_SPEEDUP included, which would replace the simulator's --speedup.
-            # Retried for as long as a start may take: the autopilot compiles the estimator's kernels
-            # on its first state after an install or an update, and answers nothing meanwhile.
-            self.gcs.set_param("SIM_SPEEDUP", self.speedup, timeout_wall=2.0,
-                               retries=max(3, int(self.ready_timeout / 2.0)))
+            self._come_up(cold)
         except BaseException as exc:
             self._failed = True
             self.stop()
             if isinstance(exc, (OSError, TimeoutError, GcsError)):
                 raise VehicleStartError(f"vehicle {self.sysid} did not start: {exc}{self._log_report()}") from exc
             raise
+        self.lifecycle_wall_s += time.monotonic() - t0
         return self
+
+    def _ground_station(self, port: int = 0) -> GroundStation:
+        """The ground station on ``port`` (0: a free one), with the flight's tlog and STATUSTEXT callback."""
+        speed = self.speedup
+        return GroundStation(
+            address=f"udpin:127.0.0.1:{port}",
+            target_system=self.sysid,
+            tlog=self._tlog,
+            health_check=self.check_alive,
+            min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
+            on_statustext=self._on_statustext,
+        )
+
+    def _come_up(self, cold: bool = False) -> None:
+        """Wait for the vehicle's heartbeat and give the simulator its speed-up: the end of a start and of a reset."""
+        assert self.gcs is not None
+        self.gcs.wait_heartbeat(self.ready_timeout)
+        if cold:
+            # Both processes have compiled their start-up kernels; the flight's few remaining
+            # ones compile in a few seconds at the first take-off.
+            warmup.mark_warm()
+        # The autopilot owns the SIM_* parameters and sends them all to the simulator when the
+        # link comes up, SIM_SPEEDUP included, which would replace the simulator's --speedup.
+        # Retried for as long as a start may take: the autopilot compiles the estimator's kernels
+        # on its first state after an install or an update, and answers nothing meanwhile.
+        self.gcs.set_param("SIM_SPEEDUP", self.speedup, timeout_wall=2.0,
+                           retries=max(3, int(self.ready_timeout / 2.0)))
+
+    def _write_scenario(self, scenario: Path | None) -> None:
+        # No scenario is an empty one: no events, no seed (the simulator gets --seed / the reboot's seed).
+        assert self._scenario_copy is not None
+        text = scenario.read_text(encoding="utf-8") if scenario is not None else ""
+        self._scenario_copy.write_text(text, encoding="utf-8")
+
+    # -- reset between flights ---------------------------------------------------------------------------
+
+    def reset(self, seed: int, scenario: str | Path | None = None, *, tlog: str | Path | None = None,
+              on_statustext: Callable[[float, int, str], None] | None = None) -> "VehicleProcesses":
+        """Make this pair a fresh one with ``seed`` and ``scenario``, without starting a process.
+
+        The ground station sends MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 = 1: the autopilot;
+        param3 = 1, param4 = the simulator's component: the simulator too, with the seed's 16-bit
+        halves in param5 / param6; autopilot.reset, sitl.reset). The simulator starts a new run at
+        t = 0 with the new seed, the scenario (written to the file it re-reads) and default SIM_*
+        parameters; the autopilot starts over from its command line, its state folder wiped. A new
+        ground station (a new ``tlog``, ``on_statustext``) listens on the same port, and the reset
+        ends as a start does (heartbeat, SIM_SPEEDUP). A ``pause``d pair (after its flight) can be reset. The same seed and scenario then fly bit
+        for bit as on a freshly started pair. VehicleStartError if the pair does not come back.
+        """
+        from sitl.reset import seed_params
+        from quadcore.wire.ports import SITL_COMPONENT_ID
+
+        if not self.resettable:
+            raise RuntimeError("this pair was not started with resettable=True")
+        if self._lock is None or self.gcs is None:
+            raise RuntimeError("VehicleProcesses not started")
+        p5, p6 = seed_params(seed)  # ValueError for a seed a reboot cannot carry
+        if scenario is not None and not Path(scenario).is_file():
+            raise ValueError(f"{scenario}: scenario file not found")
+        dead = self.check_alive()
+        if dead is not None:
+            raise VehicleStartError(dead)
+        t0 = time.monotonic()
+        try:
+            self._write_scenario(Path(scenario) if scenario is not None else None)
+            self._log_marks = {name: self.log_path(name).stat().st_size for name in self._procs}
+            self.gcs.command_long(_MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1, 0, 1, SITL_COMPONENT_ID, p5, p6, 0,
+                                  timeout_wall=2.0, retries=3)
+            port = self.gcs.port
+            self.gcs.close()
+            self.gcs = None
+            self.seed = seed
+            self.scenario = Path(scenario) if scenario is not None else None
+            self._tlog, self._on_statustext = tlog, on_statustext
+            self.gcs = self._ground_station(port)  # the rebooted autopilot sends to the port of its command line
+            self._come_up()
+        except (OSError, TimeoutError, GcsError) as exc:
+            self._failed = True
+            raise VehicleStartError(f"vehicle {self.sysid} did not come back from a reset: {exc}"
+                                    f"{self._log_report()}") from exc
+        self.resets += 1
+        self.lifecycle_wall_s += time.monotonic() - t0
+        return self
+
+    def pause(self) -> None:
+        """End a flight on a resettable pair: the simulation holds still and the flight's telemetry log is closed.
+
+        The flight's telemetry log is then complete, as at ``stop``; the held pair costs no CPU while
+        the flight is analysed. The next ``reset`` starts from here.
+        """
+        if self.gcs is None:
+            return
+        t0 = time.monotonic()
+        try:
+            # Any hold time already passed holds at once (SIM_HOLD_T is a reboot's to reset).
+            self.gcs.set_param("SIM_HOLD_T", _PAUSE_HOLD_S, timeout_wall=1.0, retries=2)
+        except GcsError:  # a pair that does not answer is the reset's to report
+            pass
+        self.gcs.end_tlog()
+        self.lifecycle_wall_s += time.monotonic() - t0
+
+    def copy_run_logs(self, folder: str | Path) -> None:
+        """Write each process's log lines since the last reset (all of them before one) to ``folder``/NAME.log."""
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in self._procs:
+            with open(self.log_path(name), "rb") as f:
+                f.seek(self._log_marks.get(name, 0))
+                (out / f"{name}.log").write_bytes(f.read())
 
     def _temp_dir(self, kind: str) -> Path:
         d = Path(tempfile.mkdtemp(prefix=f"quadsim-{self.instance}-{kind}-"))
@@ -358,7 +516,9 @@ class VehicleProcesses:
         args = ["--instance", str(self.instance), "--speedup", f"{self.speedup:g}", "--seed", str(self.seed)]
         if self._home_arg is not None:
             args += ["--home", self._home_arg]
-        if self.scenario is not None:
+        if self._scenario_copy is not None:
+            args += ["--scenario", str(self._scenario_copy)]
+        elif self.scenario is not None:
             args += ["--scenario", str(self.scenario)]
         if self.sim_log is not None:
             args += ["--log", str(self.sim_log)]
@@ -374,7 +534,7 @@ class VehicleProcesses:
             args += ["--out", conn]
         if self.autopilot != "px4":
             args += ["--autopilot", self.autopilot]
-        if self.wipe:
+        if self.wipe or self.resettable:
             args.append("--wipe")
         return args
 
@@ -387,9 +547,11 @@ class VehicleProcesses:
         if self.pin_cpu and hasattr(os, "sched_setaffinity"):
             # Lockstep is strictly sequential, so the pair loses nothing on one core and gains a lot:
             # a hand-off to a process on another (idle) vCPU costs ~40 us of wake-up here, ~3 us on the same one.
-            cores = sorted(os.sched_getaffinity(0))
+            if self._core is None:
+                assert self._lock is not None
+                self._core = self._lock.choose_core(sorted(os.sched_getaffinity(0)))
             try:
-                os.sched_setaffinity(proc.pid, {cores[self.instance % len(cores)]})
+                os.sched_setaffinity(proc.pid, {self._core})
             except OSError:  # the process already ended; check_alive reports it
                 pass
 
@@ -411,6 +573,7 @@ class VehicleProcesses:
     def stop(self) -> None:
         """Stop both processes (autopilot first), close the link and release the instance; idempotent."""
         atexit.unregister(self.stop)
+        t0 = time.monotonic()
         for name in ("autopilot", "sitl"):
             proc = self._procs.get(name)
             if proc is not None:
@@ -429,6 +592,7 @@ class VehicleProcesses:
                 continue
             shutil.rmtree(d, ignore_errors=True)
         self._temp_dirs.clear()
+        self.lifecycle_wall_s += time.monotonic() - t0
 
     # -- what users connect to -------------------------------------------------------------------------
 

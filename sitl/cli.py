@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     # Imported here so that --help and usage errors do not wait for the compiled kernels.
     from sitl.scenario import Scenario, ScenarioError
-    from sitl.server import ServerConfig, SimServer, install_signal_handlers
+    from sitl.reset import BootArgs, serve
+    from sitl.server import ServerConfig
 
     home, heading = DEFAULT_HOME, 0.0
     if args.home is not None:
@@ -90,14 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     except ValueError as exc:
         parser.error(str(exc))
-    try:
-        server = SimServer(config)
-    except OSError as exc:
-        print(f"quad-sitl: error: {exc}", file=sys.stderr)
-        return 1
-    print(server.describe(), file=sys.stderr, flush=True)
-    install_signal_handlers(server)
-    return server.run()
+    # Until stopped; a reboot over the link (sitl.reset) starts a new run from this configuration.
+    return serve(BootArgs(config, args.scenario))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -792,6 +792,8 @@ class SimServer:
             self.counters.ignored += 1
             return
         self.counters.commands += 1
+        if msg.command == mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            return self._on_reboot(msg)
         result = mavlink.MAV_RESULT_UNSUPPORTED
         if msg.command == mavlink.MAV_CMD_INJECT_FAILURE:
             unit, kind, instance = (_rounded(p) for p in msg.params[:3])
@@ -813,6 +815,12 @@ class SimServer:
                                                     if unit == mavlink.FAILURE_UNIT_SYSTEM_MOTOR else ""))  # fmt: skip
         if self._peer is not None:
             self._send(self.encoder.command_ack(msg.command, result, msg.source_system, msg.source_component))
+
+    def _on_reboot(self, msg: CommandLong) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: a new run at t = 0 with a new seed, as a fresh start (sitl.reset)."""
+        from sitl.reset import on_reboot_command  # sitl.reset imports this module
+
+        on_reboot_command(self, msg)
 
 
 def _sensor_param_names() -> frozenset[str]:

@@ -164,6 +164,7 @@ class CommandProtocol:
         clock: Callable[[], float] = time.monotonic,
         on_params_reset: Callable[[list[str]], None] | None = None,
         inject_failure: Callable[[int, int, int], None] | None = None,
+        reboot: Callable[[Any, Any], CommandResult] | None = None,
     ) -> None:
         """``flight``: the FlightController (interfaces B); ``telemetry``: has ``set_interval`` and ``request``.
 
@@ -171,6 +172,8 @@ class CommandProtocol:
         (relay SIM_* to the simulator, new flight settings) and re-send their PARAM_VALUEs.
         ``inject_failure(unit, type, instance)``: relays an accepted MAV_CMD_INJECT_FAILURE to the
         simulator, which applies it (None: the command is UNSUPPORTED, there is nothing to fail).
+        ``reboot(command, link)``: carries out MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (autopilot.reset);
+        None: the command is UNSUPPORTED.
         """
         self._on_params_reset = on_params_reset
         self._inject_failure = inject_failure
@@ -206,9 +209,9 @@ class CommandProtocol:
             mavlink.MAV_CMD_DO_LAND_START: self._land_start,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._preflight_storage,
             mavlink.MAV_CMD_INJECT_FAILURE: self._inject,
-            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: lambda c, link: CommandResult(
+            mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: reboot or (lambda c, link: CommandResult(
                 UNSUPPORTED, "Reboot/shutdown not supported: restart the autopilot process"
-            ),
+            )),
         }
 
     # ------------------------------------------------------------------ dispatch

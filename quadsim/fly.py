@@ -610,13 +610,18 @@ def fly_mission(
         for problem in uploaded.refused:
             say(f"WARNING: {problem}")
         origin = gcs.origin() or procs.home
-        start_ned = gcs.position_ned()
-        plan = plan_mission(items, origin, start_ned, settings)
-        targets = {p.seq: np.array(p.target) for p in plan}
         try:
             if arm_at > 0.0:
                 gcs.wait_ready_to_arm(arm_at)
                 gcs.wait_held(arm_at)
+        except GcsError as exc:
+            raise FlyError(f"cannot start the mission: {exc}") from exc
+        # Where the flight starts: taken at the held instant, so the plan (and every tracking error)
+        # is the same in every run of a seed, however fast the vehicle came up on the wall clock.
+        start_ned = gcs.position_ned()
+        plan = plan_mission(items, origin, start_ned, settings)
+        targets = {p.seq: np.array(p.target) for p in plan}
+        try:
             gcs.start_mission()
             if arm_at > 0.0:
                 gcs.release_hold()

@@ -201,21 +201,38 @@ def bench_estimator() -> None:
 
 
 def bench_campaign() -> None:
-    """Campaign throughput: simulated flight-seconds per wall-second with 2 parallel jobs."""
+    """Campaign throughput with 1 and 2 jobs: flight-seconds per wall-second, speed-up, share of wall time not flying.
+
+    Each job flies its runs on one vehicle pair, reset between runs (quadsim.campaign.VehiclePool).
+    The start/stop share is the wall time the runs spent starting, resetting, pausing and stopping
+    vehicle processes (RunResult.vehicle_wall_s, summed over the runs) over jobs x the campaign's wall time.
+    """
     from quadsim.campaign import load_campaign, run_campaign
 
-    print("## campaign: 4 runs of the square mission, wind 0-5 m/s, 2 jobs")
+    runs = 4
+    print(f"## campaign: {runs} runs of the square mission, wind 0-5 m/s, 1 job then 2 jobs (one reset pair per job)")
+    walls = {}
     with tempfile.TemporaryDirectory() as tmp:
         scenario = Path(tmp) / "campaign.toml"
         scenario.write_text(
-            f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = 4\nspeedup = 0\n'
+            f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = {runs}\nspeedup = 0\n'
             "[campaign.ranges]\nSIM_WIND_SPD = [0.0, 5.0]\n[campaign.criteria]\nall_waypoints_reached = true\n"
         )
-        t0 = time.perf_counter()
-        _, results = run_campaign(load_campaign(scenario), runs=4, jobs=2, out_dir=Path(tmp) / "out", progress=False)
-        wall = time.perf_counter() - t0
-    flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
-    print(f"{flown:.0f} simulated flight-seconds in {wall:.1f} wall-seconds: {flown / wall:.1f} flight-s per wall-s (vehicle start-up included)")
+        for jobs in (1, 2):
+            t0 = time.perf_counter()
+            _, results = run_campaign(load_campaign(scenario), runs=runs, jobs=jobs, out_dir=Path(tmp) / f"out{jobs}",
+                                      progress=False)
+            wall = walls[jobs] = time.perf_counter() - t0
+            flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
+            vehicle = sum(r.vehicle_wall_s for r in results)
+            flying = sum(r.summary.flight_wall_s for r in results if r.summary is not None)
+            failed = sum(r.summary is None or not r.summary.completed for r in results)
+            print(f"{jobs} job{'s' if jobs > 1 else ' '}: {wall:5.1f} s wall, {flown:.0f} flight-s: "
+                  f"{flown / wall:4.1f} flight-s per wall-s; starting/resetting/stopping vehicles "
+                  f"{100.0 * vehicle / (jobs * wall):4.1f} %, flying (arm to landing) "
+                  f"{100.0 * flying / (jobs * wall):4.1f} % of the jobs' wall time"
+                  + (f" ({failed} runs did not complete)" if failed else ""))
+    print(f"speed-up 1 -> 2 jobs: {walls[1] / walls[2]:.2f}x (one run each, on a shared machine: compare medians)")
 
 
 def bench_estimation_error() -> None:

@@ -122,46 +122,67 @@ class AppConfig:
         return default_state_dir(self.instance) if self.state_dir is None else Path(self.state_dir)
 
 
+SAMPLE_EVERY = 16
+"""LoopStats times the sections of every SAMPLE_EVERY-th control step, on the thread's CPU clock."""
+
+
+def _no_clock() -> int:
+    return 0
+
+
 @dataclass
 class LoopStats:
-    """Where the time of the control periods goes (perf_counter ns, summed over ``steps``)."""
+    """Where the control periods go: each section's own CPU time, sampled on every SAMPLE_EVERY-th step.
+
+    A section is timed on this thread's CPU clock, not the wall clock: the answer wakes the SITL on
+    this core, and wherever it preempts this process a wall-clock section would count its period.
+    The CPU clock is a system call (~0.5 us), so only a sample of steps is timed; the others cost
+    nothing to count.
+    """
 
     steps: int = 0
+    sampled: int = 0
+    """Steps whose sections were timed."""
     decode_ns: int = 0
     """Reading and decoding the simulator's datagram (sensors, GPS, truth)."""
     estimator_ns: int = 0
     """EstimateSource.update: sensor health and the EKF."""
     step_ns: int = 0
-    """FlightController.step."""
+    """Position check and FlightController.step."""
     answer_ns: int = 0
     """Framing and sending HIL_ACTUATOR_CONTROLS."""
     telemetry_ns: int = 0
     """Telemetry.tick (events and streams due)."""
     wait_ns: int = 0
-    """Blocked in the selector (waiting for the SITL or a ground station)."""
+    """Blocked in the wait (for the SITL or a ground station), wall clock, every step."""
     gcs_msgs: int = 0
     """Ground-station messages dispatched."""
     gcs_ns: int = 0
-    """Time spent on them."""
+    """Wall time spent on them."""
     started: float = field(default_factory=time.perf_counter)
     cpu_started: float = field(default_factory=lambda: _cpu_seconds())
+
+    def clock(self):
+        """The section clock for the step about to run: the thread's CPU clock if it is sampled, else zeros."""
+        return _no_clock if self.steps % SAMPLE_EVERY else time.thread_time_ns
 
     def cpu_per_step_us(self) -> float:
         """Process CPU time (user + system) per control step since the start, us."""
         return (_cpu_seconds() - self.cpu_started) / max(self.steps, 1) * 1e6
 
     def summary(self) -> str:
-        """Section times are wall clock and include being preempted (a sent datagram wakes the SITL,
-        which may run on this core first); the CPU time per step is what this process itself costs."""
-        n = max(self.steps, 1)
+        """The sections' CPU time per step (their sum is the loop's share; the rest of the process CPU is
+        the wait, ground-station messages and wall-clock duties) and the process's own CPU per step."""
+        n = max(self.sampled, 1)
         wall = time.perf_counter() - self.started
         us = lambda ns: ns / n / 1000.0  # noqa: E731
         busy = self.decode_ns + self.estimator_ns + self.step_ns + self.answer_ns + self.telemetry_ns
         return (
-            f"{self.steps} control steps in {wall:.2f} s wall; per step: decode {us(self.decode_ns):.1f} us, "
-            f"estimator {us(self.estimator_ns):.1f} us, "
+            f"{self.steps} control steps in {wall:.2f} s wall; per step (CPU, {self.sampled} sampled steps): "
+            f"decode {us(self.decode_ns):.1f} us, estimator {us(self.estimator_ns):.1f} us, "
             f"flight.step {us(self.step_ns):.1f} us, answer {us(self.answer_ns):.1f} us, telemetry "
-            f"{us(self.telemetry_ns):.1f} us (sum {us(busy):.1f} us), waiting {us(self.wait_ns):.1f} us; "
+            f"{us(self.telemetry_ns):.1f} us (sum {us(busy):.1f} us), waiting (wall) "
+            f"{self.wait_ns / max(self.steps, 1) / 1000.0:.1f} us; "
             f"{self.gcs_msgs} ground-station messages, {self.gcs_ns / max(self.gcs_msgs, 1) / 1000.0:.1f} us each; "
             f"process CPU {self.cpu_per_step_us():.1f} us per step"
         )
@@ -446,11 +467,11 @@ class AutopilotApp:
                     load_t0, load_wait0 = now, stats.wait_ns
 
     def _on_sim(self) -> None:
-        perf = time.perf_counter_ns
         stats = self.stats
-        t0 = perf()
+        clock = stats.clock()
+        t0 = clock()
         frame = self.sim.read()
-        t1 = perf()
+        t1 = clock()
         stats.decode_ns += t1 - t0
         if frame is None:
             return
@@ -464,20 +485,21 @@ class AutopilotApp:
         t_est = t1
         try:
             est = self.nav.update(frame)
-            t_est = perf()
+            t_est = clock()
             self._check_position(self.nav.position_valid)
             w = flight.step(est, time.monotonic())
         except Exception:  # noqa: BLE001 - a flight-code bug must not take the process and its links down
             w = self._step_failed()
-        t2 = perf()
+        t2 = clock()
         self.sim.answer(t_usec, w, flight.armed)
-        t3 = perf()
+        t3 = clock()
         try:
             self.telemetry.tick(t_usec, w)
         except Exception:  # noqa: BLE001 - lost telemetry is bad, a vehicle without control is worse
             self._duty_failed("telemetry")
-        t4 = perf()
+        t4 = clock()
         stats.steps += 1
+        stats.sampled += clock is not _no_clock
         stats.estimator_ns += t_est - t1
         stats.step_ns += t2 - t_est
         stats.answer_ns += t3 - t2

@@ -435,7 +435,7 @@ class SimServer:
         self._time_usec = 0
         self._flight_start_us: int | None = None  # the first armed step: scenario time 0
         self._peer: tuple[str, int] | None = None
-        self._state_datagram = b""
+        self._state_datagram: bytes | memoryview = b""
         self._last_send_ns = 0  # perf_counter_ns of the last state sent
         self._stopping = False
         self._serving = False
@@ -526,22 +526,25 @@ class SimServer:
         # state is re-sent if RESEND_INTERVAL_S has gone by since it was last sent. A silent
         # autopilot is so re-sent to every 0.5 to 1 s.
         sock.settimeout(RESEND_INTERVAL_S)
-        recv = sock.recvfrom
+        # Received into the decoder's buffer: its fast path reads it in place, no bytes object a period.
+        decoder = self.decoder
+        recv, rx = sock.recvfrom_into, decoder.rx
         clock = time.perf_counter_ns
         stats = self.stats
         resend_ns = int(RESEND_INTERVAL_S * 1e9)
         while not self._stopping:
             t0 = clock()
             try:
-                data, addr = recv(65535)
+                n, addr = recv(rx)
             except TimeoutError:
-                data = None
+                n = -1
             except OSError:  # e.g. ICMP port unreachable from an earlier send to a vanished autopilot
                 continue
             t1 = clock()
             stats.wait_ns += t1 - t0
-            if data is not None:
-                self._handle(data, addr, t1)
+            if n >= 0:
+                ignored = decoder.ignored  # (a stray packet is told from a valid but unused message by it)
+                self._dispatch(decoder.decode_received(n), addr, t1, ignored)
             if self._peer is not None and clock() - self._last_send_ns >= resend_ns:
                 self.counters.resends += 1
                 self._send_state(heartbeat=True)
@@ -549,10 +552,13 @@ class SimServer:
 
     def _handle(self, data: bytes, addr: tuple[str, int], t_recv: int = 0) -> None:
         """One datagram from addr (received at perf_counter_ns t_recv, for the decode section)."""
+        ignored = self.decoder.ignored
+        self._dispatch(self.decoder.decode(data), addr, t_recv, ignored)
+
+    def _dispatch(self, msgs: list, addr: tuple[str, int], t_recv: int, ignored: int) -> None:
+        """The decoded messages of one datagram from addr; ``ignored``: the decoder's count before it."""
         self._t_mark = t_recv
         self.counters.datagrams += 1
-        ignored = self.decoder.ignored
-        msgs = self.decoder.decode(data)
         if addr != self._peer:
             if not msgs and self.decoder.ignored == ignored:
                 return  # not one valid MAVLink frame: a stray packet does not take the autopilot's place
@@ -716,7 +722,8 @@ class SimServer:
 
     def _frame_state(self, sensors: np.ndarray, gps: np.ndarray | None, battery: np.ndarray | None) -> None:
         """The period's datagram (kept for re-sends) and the log row."""
-        self._state_datagram = self.encoder.period(self._time_usec, self._truth, sensors, gps, battery)
+        # A view of the encoder's buffer, not bytes: it is sent, and re-sent, only until the next period frames over it.
+        self._state_datagram = self.encoder.period_view(self._time_usec, self._truth, sensors, gps, battery)
         if self._log is not None:
             model = self.model
             self._log.append(self._time_usec / 1e6, model.x, self._eta, model.w)

@@ -53,7 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from quadcore.frames import DEFAULT_HOME, GeoOrigin
 from quadcore.wire import sim_layout as L
-from quadcore.wire.fastmav import Framer, crc16, x25_accumulate
+from quadcore.wire.fastmav import Framer, x25_accumulate
 from quadcore.wire.ports import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - re-exported for the two ends
 
 PARAM_ID_LEN = 16
@@ -276,14 +276,26 @@ def _geodetic(geo, n, e, d):
 
 # ---------------------------------------------------------------- the SITL's end: framing
 
+PRESENT_GPS = 1
+"""_frame_period's ``present`` bit: frame HIL_GPS."""
+PRESENT_BATT = 2
+"""_frame_period's ``present`` bit: frame BATTERY_STATUS."""
+_TRUTH_SHAPE, _SENSOR_SHAPE, _GPS_SHAPE, _BATT_SHAPE = (L.TRUTH_SIZE,), (L.SENSOR_SIZE,), (L.GPS_SIZE,), (L.BATT_SIZE,)
+
 
 @njit(cache=True, error_model="numpy")
-def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, gps, has_gps, batt, has_batt, geo):
-    """The per-period frames into out (sequence numbers seq, seq + 1, ...); returns (length, frames).
+def _frame_period(out, cell, ids, time_usec, truth, sensors, gps, batt, present, geo):
+    """The per-period frames into out[:PERIOD_MAX_LEN]; returns their length.
+
+    ids: (next sequence number, system id, component id), the sequence number advanced past the
+    frames; present: PRESENT_GPS | PRESENT_BATT, the optional messages to frame. The payloads are
+    staged in out[PERIOD_MAX_LEN:]. (Few arguments: each costs ~60 ns to pass to a compiled function.)
 
     Floats are rounded to float32 (non-finite ones pass as they are); integers are rounded half up
     and clamped to their field's range; ints of a NaN are 0 (eph/epv/vel/cog: UINT16_MAX, unknown).
     """
+    seq, sysid, compid = ids[0], ids[1], ids[2]
+    p = out[PERIOD_MAX_LEN:]
     ms = (time_usec // 1000) & 0xFFFFFFFF
     cf = cell.view(np.float32)
     # HIL_SENSOR "<Q13fIB": time_usec, acc, gyro, mag, abs_pressure, diff_pressure, pressure_alt,
@@ -328,13 +340,14 @@ def _frame_period(out, p, cell, seq, sysid, compid, time_usec, truth, sensors, g
         _put_f32(p, 16 + 4 * i, truth[L.TRUTH_VEL + i], cell, cf)
     at = _put_frame(out, at, p, _LPOS_SIZE, (seq + 3) & 0xFF, sysid, compid, _LPOS_ID, _LPOS_CRC)
     frames = 4
-    if has_gps:
+    if present & PRESENT_GPS:
         at = _frame_gps(out, at, p, (seq + frames) & 0xFF, sysid, compid, time_usec, gps)
         frames += 1
-    if has_batt:
+    if present & PRESENT_BATT:
         at = _frame_battery(out, at, p, (seq + frames) & 0xFF, sysid, compid, batt)
         frames += 1
-    return at, frames
+    ids[0] = (seq + frames) & 0xFF
+    return at
 
 
 @njit(cache=True, error_model="numpy")
@@ -396,17 +409,27 @@ class LinkEncoder:
         self.system_id = system_id
         self.component_id = component_id
         self.home = home if home is not None else DEFAULT_HOME
-        self.seq = 0
+        self._ids = np.array([0, system_id, component_id], np.int64)  # (next seq, sysid, compid) for the kernel
         self._geo = geodetic_constants(self.home)
-        self._out = np.zeros(PERIOD_MAX_LEN, np.uint8)
-        self._payload = np.zeros(72, np.uint8)  # the largest payload (65 bytes), staged here
+        # The period's frames, then the largest payload (65 bytes) staged after them.
+        self._out = np.zeros(PERIOD_MAX_LEN + 72, np.uint8)
+        self._out_view = memoryview(self._out)
         self._cell = np.zeros(1, np.uint32)  # a float32's bits on their way to the payload
         self._no_gps = np.zeros(L.GPS_SIZE)
         self._no_batt = np.zeros(L.BATT_SIZE)
 
+    @property
+    def seq(self) -> int:
+        """The sequence number of the next frame (one counter for all the SITL's messages)."""
+        return int(self._ids[0])
+
+    @seq.setter
+    def seq(self, value: int) -> None:
+        self._ids[0] = value & 0xFF
+
     def _next(self) -> int:
         s = self.seq
-        self.seq = (s + 1) & 0xFF
+        self.seq = s + 1
         return s
 
     def period(self, time_usec: int, truth: np.ndarray, sensors: np.ndarray, gps: np.ndarray | None = None,
@@ -418,22 +441,34 @@ class LinkEncoder:
         (quadcore.wire.sim_layout); gps None = no receiver output this period (no HIL_GPS), battery
         None = no power-module report this period (no BATTERY_STATUS).
         """
+        return bytes(self.period_view(time_usec, truth, sensors, gps, battery))
+
+    def period_view(self, time_usec: int, truth: np.ndarray, sensors: np.ndarray, gps: np.ndarray | None = None,
+                    battery: np.ndarray | None = None) -> memoryview:
+        """``period`` without the copy: a view of the encoder's buffer, valid until the next call.
+
+        For a sender that sends it (and re-sends it) before the next period: no bytes object a period.
+        """
         if time_usec < 0:
             raise ValueError(f"time_usec must be >= 0, got {time_usec}")
-        if truth.shape != (L.TRUTH_SIZE,) or sensors.shape != (L.SENSOR_SIZE,):
+        if truth.shape != _TRUTH_SHAPE or sensors.shape != _SENSOR_SHAPE:
             raise ValueError(f"truth and sensors must have {L.TRUTH_SIZE} and {L.SENSOR_SIZE} values, "
                              f"got {truth.shape} and {sensors.shape}")  # fmt: skip
-        has_gps = gps is not None
-        if has_gps and gps.shape != (L.GPS_SIZE,):
+        present = 0
+        if gps is None:
+            gps = self._no_gps
+        elif gps.shape != _GPS_SHAPE:
             raise ValueError(f"gps must have {L.GPS_SIZE} values, got {gps.shape}")
-        has_batt = battery is not None
-        if has_batt and battery.shape != (L.BATT_SIZE,):
+        else:
+            present = PRESENT_GPS
+        if battery is None:
+            battery = self._no_batt
+        elif battery.shape != _BATT_SHAPE:
             raise ValueError(f"battery must have {L.BATT_SIZE} values, got {battery.shape}")
-        n, frames = _frame_period(self._out, self._payload, self._cell, self.seq, self.system_id,
-                                  self.component_id, time_usec, truth, sensors, gps if has_gps else self._no_gps,
-                                  has_gps, battery if has_batt else self._no_batt, has_batt, self._geo)  # fmt: skip
-        self.seq = (self.seq + frames) & 0xFF
-        return self._out[:n].tobytes()
+        else:
+            present |= PRESENT_BATT
+        n = _frame_period(self._out, self._cell, self._ids, time_usec, truth, sensors, gps, battery, present, self._geo)
+        return self._out_view[:n]
 
     def heartbeat_origin(self, time_usec: int, origin: GeoOrigin) -> bytes:
         """HEARTBEAT (generic type, no autopilot, active) and GPS_GLOBAL_ORIGIN = the home position."""
@@ -525,11 +560,45 @@ class CommandLong:
 Incoming = Union[ActuatorControls, ParamSet, ParamRequestRead, ParamRequestList, CommandLong]
 
 _HIL = mavlink.MAVLink_hil_actuator_controls_message
-_HIL_ID_BYTES = _HIL.id.to_bytes(3, "little")
-_HIL_UNPACK = _HIL.unpacker
-_HIL_SIZE = _HIL.unpacker.size
-_HIL_EXTRA = bytes((_HIL.crc_extra,))
 _new_tuple = tuple.__new__
+_HIL_ID_LO, _HIL_CRC, _HIL_PAYLOAD = _HIL.id, _HIL.crc_extra, _HIL.unpacker.size
+if _HIL.id > 255 or _HIL.unpacker.format.lstrip("<") != "QQ16fB":  # _hil_frame reads this layout
+    raise ImportError(f"HIL_ACTUATOR_CONTROLS is id {_HIL.id}, {_HIL.unpacker.format}: _hil_frame expects 93, <QQ16fB")
+
+
+RX_SIZE = 65536
+"""Bytes of LinkDecoder's receive buffer: more than any UDP datagram carries (65507)."""
+_HIL_SCRATCH = 96
+"""Bytes after the receive buffer where the fast path restores a truncated HIL_ACTUATOR_CONTROLS payload."""
+
+
+@njit(cache=True, error_model="numpy")
+def _hil_frame(buf, n):
+    """The datagram buf[:n] if it is exactly one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame.
+
+    Returns (status, time_usec, flags, control 1..4, mode): status 1 = that frame with a good CRC,
+    -1 = that frame with a bad CRC, 0 = anything else (for the general parser; the other values
+    are then 0). The payload "<QQ16fB" (time_usec, flags, controls, mode) is read after its
+    truncated trailing zeros are restored in buf[RX_SIZE:]; float32 widens exactly to float64, as
+    struct's "f".
+    """
+    if not (n >= 12 and buf[0] == 253 and buf[2] == 0 and np.int64(buf[1]) + 12 == n and buf[7] == _HIL_ID_LO
+            and buf[8] == 0 and buf[9] == 0):  # fmt: skip
+        return 0, np.uint64(0), np.uint64(0), 0.0, 0.0, 0.0, 0.0, 0
+    crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
+    for i in range(1, n - 2):
+        crc = x25_accumulate(crc, buf[i])
+    crc = x25_accumulate(crc, _HIL_CRC)
+    if crc != np.int64(buf[n - 2]) | (np.int64(buf[n - 1]) << 8):
+        return -1, np.uint64(0), np.uint64(0), 0.0, 0.0, 0.0, 0.0, 0
+    p = buf[RX_SIZE : RX_SIZE + _HIL_SCRATCH]
+    k = min(n - 12, _HIL_PAYLOAD)
+    p[:] = 0
+    p[:k] = buf[10 : 10 + k]
+    t = np.uint64(_get_u32(p, 0)) | (np.uint64(_get_u32(p, 4)) << np.uint64(32))
+    flags = np.uint64(_get_u32(p, 8)) | (np.uint64(_get_u32(p, 12)) << np.uint64(32))
+    c = p[16:32].view(np.float32)
+    return 1, t, flags, np.float64(c[0]), np.float64(c[1]), np.float64(c[2]), np.float64(c[3]), np.int64(p[80])
 
 
 def param_name(raw) -> str:
@@ -551,24 +620,31 @@ class LinkDecoder:
         """Datagrams, or parts of them, dropped as not valid MAVLink (bad prefix, CRC, length, truncated)."""
         self.ignored = 0
         """Valid messages the SITL has no use for (HEARTBEAT, other ids, ...)."""
+        self._buf = np.zeros(RX_SIZE + _HIL_SCRATCH, np.uint8)
+        self.rx = memoryview(self._buf)[:RX_SIZE]
+        """Receive a datagram into this (``socket.recvfrom_into``), then ``decode_received`` its length."""
+        _hil_frame(self._buf, 0)  # load the compiled check now, not on the first datagram
 
     def decode(self, data: bytes) -> list[Incoming]:
         """The messages of one datagram that the SITL acts on, in order."""
         n = len(data)
-        # Fast path: one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame, the datagram of every period.
-        # (magic, no incompat flags = unsigned, length consistent, message id 93).
-        if n >= 12 and data[0] == 253 and data[2] == 0 and data[1] + 12 == n and data[7:10] == _HIL_ID_BYTES:
-            # The CRC covers everything after the magic byte, then the message's CRC extra.
-            if crc16(data[1 : n - 2] + _HIL_EXTRA) != data[n - 2] | (data[n - 1] << 8):
-                self.malformed += 1
-                return []
-            if n - 12 >= _HIL_SIZE:
-                t = _HIL_UNPACK.unpack_from(data, 10)
-            else:  # MAVLink 2 truncated trailing zeros
-                t = _HIL_UNPACK.unpack(data[10 : n - 2] + bytes(_HIL_SIZE - (n - 12)))
+        if n > RX_SIZE:  # not from a UDP socket; no fast path
+            return self._decode_general(bytes(data))
+        self.rx[:n] = data
+        return self.decode_received(n)
+
+    def decode_received(self, n: int) -> list[Incoming]:
+        """``decode`` of the n bytes received into ``rx``."""
+        # Fast path, the datagram of every period: one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame,
+        # checked and read in one compiled call.
+        status, t, flags, c1, c2, c3, c4, mode = _hil_frame(self._buf, n)
+        if status > 0:
             # tuple.__new__: the NamedTuple without its Python-level __new__ (a third of this path's time).
-            return [_new_tuple(ActuatorControls, (t[0], t[2:6], t[18], t[1]))]
-        return self._decode_general(data)
+            return [_new_tuple(ActuatorControls, (t, (c1, c2, c3, c4), mode, flags))]
+        if status < 0:
+            self.malformed += 1
+            return []
+        return self._decode_general(self._buf[:n].tobytes())
 
     def _decode_general(self, data: bytes) -> list[Incoming]:
         parser = mavlink.MAVLink(None)

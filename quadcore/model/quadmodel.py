@@ -53,6 +53,9 @@ class QuadState:
 
 
 _KIND = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
+R_W, R_CMD, R_BUF, R_DBUF = 0, 1, 2, 3
+"""Rows of QuadModel's rotor array: speeds w, commands w_cmd (rad/s), and the motor response's
+speed and acceleration buffers (one argument to the stepping kernel instead of four)."""
 _RK4_QUATERNION = make_rk4(dyn.f_quaternion, dyn.QUAT_STATE_SIZE)
 _RK4_NEWTON_EULER = make_rk4(dyn.f_newton_euler, dyn.EULER_STATE_SIZE)
 _RK4_EULER_LAGRANGE = make_rk4(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE)
@@ -62,14 +65,17 @@ _RK4_EULER_LAGRANGE = make_rk4(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE)
 # with the closures it calls, so a new process loads it in well under a second instead of
 # compiling for seconds (closures alone are never cache hits).
 @njit(error_model="numpy", cache=True)
-def _advance(kind, x, w, w_in, w_cmd, p, env, flags, dt, n, stages, wrench, wbuf, wdbuf):
+def _advance(kind, x, rotors, w_in, p, env, flags, dt, n, stages, wrench):
     """n RK4 steps with rotor commands w_in held (motor lag solved exactly); False if x became non-finite.
 
-    w_cmd receives w_in clipped to [0, w_max] (a NaN stays NaN, and so makes the state non-finite).
+    rotors: the R_* rows; w_cmd receives w_in clipped to [0, w_max] (a NaN stays NaN, and so makes
+    the state non-finite).
     """
-    # Rows of two 2-D buffers: Numba checks one array argument much faster than a tuple of arrays.
+    # Rows of 2-D buffers: Numba checks one array argument much faster than a tuple of arrays
+    # (and each argument costs ~60 ns to pass).
     k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
     u0, uh, u1 = wrench[0], wrench[1], wrench[2]
+    w, w_cmd, wbuf, wdbuf = rotors[R_W], rotors[R_CMD], rotors[R_BUF], rotors[R_DBUF]
     tau, w_max = p[P_MOTOR_TAU], p[P_WMAX]
     for i in range(4):
         c = w_in[i]
@@ -187,13 +193,15 @@ class QuadModel:
         self._kind = _KIND[self.options.formulation]
         self._stages = make_stages(self._n)
         self._wrench = np.zeros((3, dyn.WRENCH_SIZE))
-        self._wbuf = np.zeros(4)
         self._wr_now = np.zeros(dyn.WRENCH_SIZE)
         self._wd0 = np.zeros(4)
-        self._wdbuf = np.zeros(4)
+        self._rotors = np.zeros((4, 4))  # R_* rows
+        self._ground = self.options.ground
         self.x = np.zeros(self._n)
-        self.w = np.zeros(4)
-        self.w_cmd = np.zeros(4)
+        self.w = self._rotors[R_W]
+        """Rotor speeds, rad/s (a row of the rotor array: advanced in place)."""
+        self.w_cmd = self._rotors[R_CMD]
+        """The commands in force, rad/s (clipped to [0, w_max])."""
         self.t = 0.0
         self.steps = 0
         self.reset()
@@ -222,9 +230,8 @@ class QuadModel:
                 rates = w_eta_inv(eta[0], eta[1]) @ rates  # Eq. 4: the state holds eta_dot
             x[dyn.ERATE : dyn.ERATE + 3] = rates
         self.x = x
-        hover = self.params.hover_speed
-        self.w = np.full(4, hover) if w is None else np.array(w, dtype=float)
-        self.w_cmd = self.w.copy()
+        self.w[:] = self.params.hover_speed if w is None else np.asarray(w, dtype=float)
+        self.w_cmd[:] = self.w
         self.t = 0.0
         self.steps = 0
 
@@ -232,11 +239,9 @@ class QuadModel:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
         x = self.x
-        resting = (x[0], x[1], _heading(self._kind, x)) if self.options.ground and x[2] <= 0.0 else None
-        ok = _advance(
-            self._kind,
-            self.x, self.w, w_in, self.w_cmd, self._p, self.env, self.flags, self.dt, n, self._stages, self._wrench, self._wbuf, self._wdbuf
-        )
+        resting = (x[0], x[1], _heading(self._kind, x)) if self._ground and x[2] <= 0.0 else None
+        ok = _advance(self._kind, x, self._rotors, w_in, self._p, self.env, self.flags, self.dt, n, self._stages,
+                      self._wrench)  # fmt: skip
         self.steps += n
         self.t = self.steps * self.dt
         if not ok:
@@ -244,7 +249,7 @@ class QuadModel:
                 f"the state became non-finite at t = {self.t:.4f} s (rotor commands {self.w_cmd.tolist()}, "
                 f"env {self.env.tolist()}); the flight cannot continue"
             )
-        if self.options.ground:
+        if self._ground and x[2] <= 0.0:  # (checked here too: no method call in flight)
             self._ground_contact(resting)
         if self.options.formulation is not Formulation.QUATERNION:
             theta = self.x[dyn.EETA + 1]

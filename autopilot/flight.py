@@ -84,7 +84,7 @@ class FlightSettings:
     """Rotor speed when armed on the ground, rad/s (spinning, far below lift-off)."""
 
 
-_FLYING = frozenset((LandedState.IN_AIR, LandedState.TAKEOFF))
+_FLYING = (LandedState.IN_AIR, LandedState.TAKEOFF)
 """Landed states in which a saturated step counts towards the saturation warning."""
 
 

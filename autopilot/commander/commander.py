@@ -91,15 +91,18 @@ class Commander:
         self.estimate = est
         self._wall_now = wall_time
         status = self.status
-        if status.landed_state is LandedState.ON_GROUND and not status.armed:
-            self.navigator.psi_hold = est.eta[2]  # on the ground the yaw to keep is the vehicle's own
+        nav = self.navigator
         if not status.armed:
+            if status.landed_state is LandedState.ON_GROUND:
+                nav.psi_hold = est.eta[2]  # on the ground the yaw to keep is the vehicle's own
             return
-        decisions = self.failsafes.check(self._failsafe_inputs(est, wall_time))
+        # _failsafe_inputs, spelled out: armed, so flying is having a task.
+        inputs = FailsafeInputs(est, wall_time, status.mode, status.landed_state, nav.task is not None, self.settings)
+        decisions = self.failsafes.check(inputs)
         if decisions:
             self._carry_out(decisions)
         self._update_landed_state(est)
-        task = self.navigator.task
+        task = nav.task
         if task is not None and task.update(est):
             self._task_done(est)
 

@@ -28,6 +28,10 @@ def plan_leg(start: np.ndarray, target: np.ndarray, t0: float, v_xy: float, v_up
     return Leg.plan(start, target, t0, v_max, a_max)
 
 
+_BAND = 1e-9
+"""Relative margin of Goto.update's float shortcut: rounding differences are ~1e-15."""
+
+
 class Goto:
     """Fly a leg; done once within ``radius``, m, of its end."""
 
@@ -36,13 +40,23 @@ class Goto:
         self.psi = psi
         self.radius = radius
         self.target = np.array(leg.end, dtype=float)
+        self._target_py = tuple(self.target.tolist())
+        self._r2_lo, self._r2_hi = radius * radius * (1.0 - _BAND), radius * radius * (1.0 + _BAND)
 
     def reference(self, t: float) -> Reference:
         pos, vel, acc = self.leg.motion(t)
         return Reference(pos, vel, acc, self.psi)
 
     def update(self, est: Estimate) -> bool:
-        off = est.xi - self.target
-        # |off| as np.linalg.norm computes it (the square root of the BLAS dot product, bit for bit),
-        # without its dispatch: this runs every control step.
-        return math.sqrt(off.dot(off)) <= self.radius
+        # Done when np.linalg.norm(xi - target) <= radius. The norm is the square root of a BLAS dot
+        # product (summed in its own order, with FMA), so plain float arithmetic may differ from it in
+        # the last bits: decide on floats only when the squared distance is clearly away from the
+        # radius (more than _BAND relative, far beyond rounding), and ask NumPy's norm near the boundary.
+        x, y, z = est.xi.tolist()
+        tx, ty, tz = self._target_py
+        d2 = (x - tx) * (x - tx) + (y - ty) * (y - ty) + (z - tz) * (z - tz)
+        if d2 > self._r2_hi:
+            return False
+        if d2 < self._r2_lo:
+            return True
+        return float(np.linalg.norm(est.xi - self.target)) <= self.radius

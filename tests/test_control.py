@@ -382,3 +382,57 @@ def test_integral_removes_the_offset_of_a_steady_force(k_i, bound):
     else:
         # The PD alone settles where K_P e balances the push: e = F / (m K_P) = (0.347, 0.231, 0.462) m.
         np.testing.assert_allclose(np.abs(pos[-1]), np.abs(force) / (P.m * 1.85), rtol=0.01)
+
+
+def _euler_rates_py(eta, nu):
+    """Eq. 4 on Python floats (CPython's libm): the oracle for the compiled rates."""
+    phi, theta, _ = (float(x) for x in eta)
+    p, q, r = (float(x) for x in nu)
+    sph, cph, cth, tth = math.sin(phi), math.cos(phi), math.cos(theta), math.tan(theta)
+    return (p + (sph * q + cph * r) * tth, cph * q - sph * r, (sph * q + cph * r) / cth)
+
+
+def test_compiled_control_step_is_pd_update_then_allocate_bit_for_bit():
+    # The flight step's one compiled call must give exactly what IntegratedPD.update followed by allocate
+    # gives (with Eq. 4 evaluated on Python floats), step after step, with the mission extensions on
+    # (integrals, feed-forward, tilt limit) and through saturated requests.
+    from autopilot.control.control_step import ControlStep, euler_rates
+    from autopilot.control.integrated_pd import pack_vehicle
+    from autopilot.parameters import default_flight_settings
+
+    s = default_flight_settings()
+    gains, p = s.gains, s.vehicle
+    assert any(gains.K_I) and gains.K_att_I > 0 and gains.feedforward and gains.tilt_max < math.pi / 2
+    step, ref_pd = ControlStep(IntegratedPD(gains), pack_vehicle(p)), IntegratedPD(gains)
+    rng = np.random.default_rng(3)
+    saturated = 0
+    for k in range(400):
+        scale = 0.05 if k % 4 else 3.0  # every fourth step a violent one, to saturate the rotors
+        xi, xi_dot, xi_ddot = rng.normal(size=3), rng.normal(size=3) * scale, rng.normal(size=3) * scale
+        eta, nu = rng.normal(size=3) * 0.3, rng.normal(size=3) * scale
+        pos, vel, acc = (tuple(rng.normal(size=3).tolist()) for _ in range(3))
+        psi = float(rng.normal())
+        rates = _euler_rates_py(eta, nu)
+        assert euler_rates(eta[0], eta[1], nu[0], nu[1], nu[2]) == rates
+        out = ref_pd.update(0.004, xi, xi_dot, xi_ddot, eta, np.array(rates), pos, vel, acc, psi, 0.0, p)
+        expected = allocate(out.T, out.tau, p)
+        got = step(0.004, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi)
+        assert got.w.tobytes() == expected.w.tobytes() and got.T == expected.T and got.T_requested == expected.T_requested
+        assert (got.saturated, got.thrust_clipped) == (expected.saturated, expected.thrust_clipped)
+        assert (got.yaw_scale, got.roll_pitch_scale) == (expected.yaw_scale, expected.roll_pitch_scale)
+        assert step.pd.state.tobytes() == ref_pd.state.tobytes()
+        saturated += got.saturated
+    assert 20 < saturated < 400
+
+
+def test_compiled_control_step_rejects_what_the_pd_and_allocation_reject():
+    from autopilot.control.control_step import ControlStep
+    from autopilot.control.integrated_pd import pack_vehicle
+
+    step = ControlStep(IntegratedPD(), pack_vehicle(P))
+    with pytest.raises(ValueError, match="dt"):
+        step(0.0, ZERO, ZERO, ZERO, ZERO, ZERO, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        step(0.004, np.array([math.nan, 0.0, 0.0]), ZERO, ZERO, ZERO, ZERO, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0)
+    with pytest.raises(ValueError, match="allocate"):  # a finite command at a non-finite attitude
+        step(0.004, ZERO, ZERO, ZERO, np.array([math.inf, 0.0, 0.0]), ZERO, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0)

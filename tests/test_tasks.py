@@ -99,3 +99,34 @@ def test_offboard_velocity_moves_the_point_and_a_position_resets_it():
     assert o.reference(11.0) == ((5.0, 5.0, 5.0), ZERO, ZERO, 1.2)  # no velocity given: zero
     o.set(None, None, None)
     assert o.reference(11.0).pos == (5.0, 5.0, 5.0) and o.psi == 1.2  # None keeps the point and the yaw
+
+
+def test_goto_is_done_exactly_when_numpys_norm_says_so_even_at_the_radius():
+    # Goto.update decides on plain floats unless the distance is within 1e-9 of the radius; there it
+    # asks np.linalg.norm. Points a few ulps either side of the radius must agree with the norm.
+    rng = np.random.default_rng(7)
+    target = np.array([3.0, -4.0, 5.0])
+    leg = plan_leg(np.zeros(3), target, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    radius = 0.3
+    goto = Goto(leg, 0.0, radius)
+    decided = []
+    for _ in range(2000):
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        scale = radius * (1.0 + rng.integers(-8, 9) * 2.0**-52)  # within a few ulps of the radius
+        xi = target + scale * u
+        expected = float(np.linalg.norm(xi - target)) <= radius
+        assert goto.update(at(0.0, xi)) is expected
+        decided.append(expected)
+    assert 0 < sum(decided) < len(decided)  # both sides of the boundary were met
+    assert goto.update(at(0.0, target + [radius * 0.99, 0.0, 0.0])) is True  # the float shortcut's two sides
+    assert goto.update(at(0.0, target + [0.0, radius * 1.01, 0.0])) is False
+
+
+def test_hold_and_wait_give_the_same_reference_every_step():
+    h, w = Hold(np.array([1.0, 2.0, 3.0]), 0.5), Wait(np.array([4.0, 5.0, 6.0]), -0.5, 10.0)
+    assert h.reference(0.0) is h.reference(99.0) and h.reference(0.0) == ((1.0, 2.0, 3.0), ZERO, ZERO, 0.5)
+    assert w.reference(0.0) == ((4.0, 5.0, 6.0), ZERO, ZERO, -0.5) and w.point.tolist() == [4.0, 5.0, 6.0]
+    assert w.psi == -0.5 and not w.update(at(9.99)) and w.update(at(10.0))
+    with pytest.raises(AttributeError):
+        h.point = np.zeros(3)  # a new point is a new Hold: the reference cannot go stale

@@ -34,11 +34,12 @@ def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
     """
     s, c = sin(om * tau), cos(om * tau)
     k = A / om
+    tau2, tau3 = tau**2, tau**3  # each power once (the same values as written out twice)
     snap = A * s
     jerk = j0 + k * (1.0 - c)
     acc = a0 + j0 * tau + k * (tau - s / om)
-    vel = v0 + a0 * tau + j0 * tau**2 / 2 + k * (tau**2 / 2 + (c - 1.0) / om**2)
-    pos = p0 + v0 * tau + a0 * tau**2 / 2 + j0 * tau**3 / 6 + k * (tau**3 / 6 + (s - om * tau) / om**3)
+    vel = v0 + a0 * tau + j0 * tau2 / 2 + k * (tau2 / 2 + (c - 1.0) / om**2)
+    pos = p0 + v0 * tau + a0 * tau2 / 2 + j0 * tau3 / 6 + k * (tau3 / 6 + (s - om * tau) / om**3)
     return snap, jerk, acc, vel, pos
 
 

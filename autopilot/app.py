@@ -122,8 +122,10 @@ class AppConfig:
         return default_state_dir(self.instance) if self.state_dir is None else Path(self.state_dir)
 
 
-SAMPLE_EVERY = 16
-"""LoopStats times the sections of every SAMPLE_EVERY-th control step, on the thread's CPU clock."""
+SAMPLE_EVERY = 17
+"""LoopStats times the sections of every SAMPLE_EVERY-th control step, on the thread's CPU clock. A prime:
+the sample goes through every phase of the sub-rates (fusions every few steps, 5 Hz GPS, 10 Hz battery,
+the telemetry streams) instead of always landing on the same one."""
 
 
 def _no_clock() -> int:

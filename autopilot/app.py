@@ -123,7 +123,7 @@ class AppConfig:
 
 
 SAMPLE_EVERY = 17
-"""LoopStats times the sections of every SAMPLE_EVERY-th control step, on the thread's CPU clock. A prime:
+"""LoopStats times the sections of every SAMPLE_EVERY-th control step. A prime:
 the sample goes through every phase of the sub-rates (fusions every few steps, 5 Hz GPS, 10 Hz battery,
 the telemetry streams) instead of always landing on the same one."""
 
@@ -134,12 +134,13 @@ def _no_clock() -> int:
 
 @dataclass
 class LoopStats:
-    """Where the control periods go: each section's own CPU time, sampled on every SAMPLE_EVERY-th step.
+    """Where the control periods go: each section's time, sampled on every SAMPLE_EVERY-th step.
 
-    A section is timed on this thread's CPU clock, not the wall clock: the answer wakes the SITL on
-    this core, and wherever it preempts this process a wall-clock section would count its period.
-    The CPU clock is a system call (~0.5 us), so only a sample of steps is timed; the others cost
-    nothing to count.
+    perf_counter, not the thread's CPU clock: that clock is a system call, and on the test VM a
+    system call in every section makes a step ~20 us slower than it is (the caches and TLB it
+    costs). The answer wakes the SITL on this core, which usually preempts this process at once:
+    the answer's section holds the SITL's period, the others are this process's own time. Only a
+    sample of steps is timed; the others cost nothing to count.
     """
 
     steps: int = 0
@@ -165,25 +166,25 @@ class LoopStats:
     cpu_started: float = field(default_factory=lambda: _cpu_seconds())
 
     def clock(self):
-        """The section clock for the step about to run: the thread's CPU clock if it is sampled, else zeros."""
-        return _no_clock if self.steps % SAMPLE_EVERY else time.thread_time_ns
+        """The section clock for the step about to run: perf_counter_ns if it is sampled, else zeros."""
+        return _no_clock if self.steps % SAMPLE_EVERY else time.perf_counter_ns
 
     def cpu_per_step_us(self) -> float:
         """Process CPU time (user + system) per control step since the start, us."""
         return (_cpu_seconds() - self.cpu_started) / max(self.steps, 1) * 1e6
 
     def summary(self) -> str:
-        """The sections' CPU time per step (their sum is the loop's share; the rest of the process CPU is
-        the wait, ground-station messages and wall-clock duties) and the process's own CPU per step."""
+        """The sections' time per step and the process's own CPU per step (which also holds the waits'
+        and sends' system calls, ground-station messages and the wall-clock duties)."""
         n = max(self.sampled, 1)
         wall = time.perf_counter() - self.started
         us = lambda ns: ns / n / 1000.0  # noqa: E731
-        busy = self.decode_ns + self.estimator_ns + self.step_ns + self.answer_ns + self.telemetry_ns
+        busy = self.decode_ns + self.estimator_ns + self.step_ns + self.telemetry_ns
         return (
-            f"{self.steps} control steps in {wall:.2f} s wall; per step (CPU, {self.sampled} sampled steps): "
+            f"{self.steps} control steps in {wall:.2f} s wall; per step ({self.sampled} sampled steps): "
             f"decode {us(self.decode_ns):.1f} us, estimator {us(self.estimator_ns):.1f} us, "
-            f"flight.step {us(self.step_ns):.1f} us, answer {us(self.answer_ns):.1f} us, telemetry "
-            f"{us(self.telemetry_ns):.1f} us (sum {us(busy):.1f} us), waiting (wall) "
+            f"flight.step {us(self.step_ns):.1f} us, answer (and the SITL's period) {us(self.answer_ns):.1f} us, telemetry "
+            f"{us(self.telemetry_ns):.1f} us (sum without the answer {us(busy):.1f} us), waiting "
             f"{self.wait_ns / max(self.steps, 1) / 1000.0:.1f} us; "
             f"{self.gcs_msgs} ground-station messages, {self.gcs_ns / max(self.gcs_msgs, 1) / 1000.0:.1f} us each; "
             f"process CPU {self.cpu_per_step_us():.1f} us per step"

@@ -496,10 +496,13 @@ class AutopilotApp:
         t2 = clock()
         self.sim.answer(t_usec, w, flight.armed)
         t3 = clock()
+        links = self.links
+        links.hold()  # the step's telemetry: one datagram per link
         try:
             self.telemetry.tick(t_usec, w)
         except Exception:  # noqa: BLE001 - lost telemetry is bad, a vehicle without control is worse
             self._duty_failed("telemetry")
+        links.release()
         t4 = clock()
         stats.steps += 1
         stats.sampled += clock is not _no_clock

@@ -519,6 +519,11 @@ def open_link(endpoint: Endpoint | str, sysid: int, compid: int = 1) -> Link:
     return TcpClientLink(ep, sysid, compid)
 
 
+MAX_DATAGRAM = 1400
+"""Largest datagram of held frames, bytes: a 1500-byte Ethernet MTU less the IP and UDP headers, with room
+to spare, so that a link to a ground station on another machine is not fragmented."""
+
+
 class LinkSet:
     """All ground-station links of the vehicle, registered with the application's selector."""
 
@@ -526,6 +531,7 @@ class LinkSet:
         self.links = list(links)
         self._selector = selector
         self._registered: dict[socket.socket, Link] = {}
+        self._held: list[tuple[Link, bytes]] | None = None
         self.signing: Signing | None = None
         """MAVLink 2 signing of every link; None until ``enable_signing`` (then nothing is signed or checked)."""
         for i, link in enumerate(self.links):
@@ -621,7 +627,7 @@ class LinkSet:
         first = links[0]
         buf = pack(msg, first.mav)
         first.mav.seq = (first.mav.seq + 1) & 0xFF
-        first.write(buf)
+        self._write(first, buf)
         if len(links) == 1:
             return
         extra = getattr(msg, "crc_extra", None)
@@ -635,7 +641,42 @@ class LinkSet:
             mav = link.mav
             resequence(frame, mav.seq, extra_byte)
             mav.seq = (mav.seq + 1) & 0xFF
-            link.write(bytes(frame))
+            self._write(link, bytes(frame))
+
+    def hold(self) -> None:
+        """Keep what is broadcast from now on until ``release``: then each link sends it in as few datagrams as fit.
+
+        A control step's telemetry (several streams fall due on the same step) goes out as one
+        datagram per link, as PX4 buffers its streams per UDP packet: one send system call and one
+        wake-up of each ground station per step instead of one per message. MAVLink frames carry
+        their own length, so every client parses a datagram of several frames.
+        """
+        self._held = []
+
+    def release(self) -> None:
+        """Send what was held since ``hold``, in order, per link in datagrams of at most MAX_DATAGRAM bytes."""
+        held, self._held = self._held, None
+        if not held:
+            return
+        per_link: dict[Link, list[bytes]] = {}
+        for link, buf in held:
+            per_link.setdefault(link, []).append(buf)
+        for link, frames in per_link.items():
+            chunk: list[bytes] = []
+            size = 0
+            for frame in frames:
+                if chunk and size + len(frame) > MAX_DATAGRAM:
+                    link.write(b"".join(chunk))
+                    chunk, size = [], 0
+                chunk.append(frame)
+                size += len(frame)
+            link.write(chunk[0] if len(chunk) == 1 else b"".join(chunk))
+
+    def _write(self, link: Link, buf: bytes) -> None:
+        if self._held is None:
+            link.write(buf)
+        else:
+            self._held.append((link, buf))
 
     def _broadcast_signed(self, msg, signing: Signing) -> None:
         # A signature covers the header, sequence number included, so a signed frame cannot be
@@ -650,7 +691,7 @@ class LinkSet:
         extra = bytes((msg.crc_extra,))
         for link in links:
             mav = link.mav
-            link.write(signing.sign(buf, mav.seq, extra, link.link_id))
+            self._write(link, signing.sign(buf, mav.seq, extra, link.link_id))
             mav.seq = (mav.seq + 1) & 0xFF
 
     def tick(self, now: float) -> None:

@@ -26,6 +26,10 @@ Two failures send fresh, in-range values and need other cues (MAV_CMD_INJECT_FAI
   source whose innovations keep failing. Judged for the barometer and the magnetometer, whose raw
   test ratios the filter reports every sample. The filter already leaves such samples out (its gate),
   so such a unit is reported but not hidden from it; it is healthy again once its samples pass.
+  What this catches depends on the gates: WRONG's +10 m barometer (4x its gate) is flagged in ~1.1 s;
+  WRONG's 45 deg magnetometer sits at the default heading gate (EKF2_HDG_GATE x EKF2_HEAD_NOISE = 45
+  deg) and is accepted, as WRONG's gyro / accelerometer offsets are absorbed by the bias states and
+  GPS's smooth drift by the velocity fusion: no monitor without a redundant sensor can see those.
 
 Timeouts follow the spirit of PX4's sensor timeouts (a few samples of the slowest rate, well
 under a second), so a failure is reported within the time a ground station would notice it.
@@ -310,7 +314,8 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
         if t - hs[H_BAD + u] <= window:
             implausible |= bit
         elif t - hs[H_LAST + u] <= window:
-            if lim[L_JUDGE + u] != 0.0 and t - hs[H_RUN + u] > (lim[L_GPS_STUCK] if u == 4 else lim[L_STUCK]):
+            # The run up to the newest fresh sample: a unit that stopped sending (OFF) is late, not stuck.
+            if lim[L_JUDGE + u] != 0.0 and hs[H_LAST + u] - hs[H_RUN + u] > (lim[L_GPS_STUCK] if u == 4 else lim[L_STUCK]):
                 stuck |= bit
             elif t - hs[H_REJ + u] > lim[L_REJECT]:
                 rejected |= bit

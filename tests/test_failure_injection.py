@@ -448,3 +448,47 @@ def test_health_monitor_gps_loss_within_three_intervals(gps_hz: float) -> None:
         k += 1
         h.update(k * 4000, *suite.sample(k * 4000, _hover_truth(k * 0.004)))
     assert (k - k0) * 0.004 <= 3.0 / gps_hz + 0.01
+
+
+def test_first_garbage_baro_sample_stays_out_of_the_realignment() -> None:
+    """Gyro GARBAGE makes the EKF drop its attitude; baro GARBAGE starting while it re-aligns must not
+    get its first sample (implausible, but one is not yet a failure) into the alignment's pressure
+    average: the height would start far off with a tight variance and every good baro sample after
+    it would be rejected (the baro then reported inconsistent)."""
+    from autopilot.estimation.params import EkfParams
+    from autopilot.estimation.sensor_health import HealthLimits
+    from autopilot.estimation.source import SOURCE_EKF, EstimateSource
+    from quadcore.frames import DEFAULT_HOME
+    from quadcore.wire.simlink import SimFrame
+
+    suite, _ = _suite_and_health(3)
+    src = EstimateSource(EkfParams(), SOURCE_EKF, 9.80665, lambda frame, g: None)
+    src.set_home(DEFAULT_HOME)
+    baro = SENSORS[mavlink.FAILURE_UNIT_SENSOR_BARO][0]
+    reject_s = HealthLimits().reject_s
+    k, est = 0, None
+
+    def run(seconds: float) -> None:
+        nonlocal k, est
+        for k in range(k + 1, k + 1 + int(round(seconds / 0.004))):
+            truth = _hover_truth(k * 0.004)
+            est = src.update(SimFrame(k * 4000, *suite.sample(k * 4000, truth), truth))
+
+    run(10.0)
+    assert src.status.attitude_valid and src.health.bits & ALL_SENSOR_BITS == ALL_SENSOR_BITS
+    suite.inject(mavlink.FAILURE_UNIT_SENSOR_GYRO, GARBAGE, 1)
+    run(1.0)
+    assert not src.status.attitude_valid, "the garbage gyro made the filter drop its attitude"
+    suite.inject(mavlink.FAILURE_UNIT_SENSOR_GYRO, OK, 1)
+    run(0.2)  # the gyro is trusted again after its 0.1 s window: the 0.5 s alignment average has begun
+    assert not src.status.attitude_valid
+    suite.inject(mavlink.FAILURE_UNIT_SENSOR_BARO, GARBAGE, 1)
+    run(1.0)
+    assert src.status.attitude_valid, "re-aligned during the baro garbage"
+    suite.inject(mavlink.FAILURE_UNIT_SENSOR_BARO, OK, 1)
+    run(1.0 + reject_s)  # long enough for a baro the filter keeps rejecting to be called inconsistent
+    ratio, height = src.ekf.test_ratios[1], est.xi[2]
+    print(f"baro back for {1.0 + reject_s:.1f} s: test ratio {ratio:.2f}, height {height:.2f} m")
+    assert 0.0 < ratio < 1.0, "the baro is fused again"
+    assert src.health.bits & baro, src.health.failure()
+    assert abs(height) < 1.0

@@ -72,6 +72,25 @@ def test_garbage_values_are_unhealthy() -> None:
     assert h.bits & GYRO.bit
 
 
+def test_one_implausible_mag_or_baro_sample_is_withheld_but_fails_nothing() -> None:
+    """A single implausible sample leaves the unit healthy. A magnetometer or barometer one is not
+    trusted (the estimator must never fuse or average it); an IMU one is (it can be an impact)."""
+    h = SensorHealth()
+    t = _run(h, 1.0)
+    assert h.trusted == ALL_BITS
+    spike = _sensors()
+    spike[SENSOR_GYRO : SENSOR_GYRO + 3] = math.radians(1500.0)  # 2598 deg/s: each axis within full scale
+    spike[SENSOR_MAG : SENSOR_MAG + 3] = (3.0, 0.0, 0.0)  # 3 gauss: no Earth field
+    spike[SENSOR_PRESS] = 900.0  # 113 hPa from the previous sample in 4 ms
+    h.update(int(round(t * 1e6)), spike, None)
+    assert h.bits == ALL_BITS, "one implausible sample does not fail a sensor"
+    assert h.trusted == ALL_BITS & ~MAG.bit & ~BARO.bit
+    h.update(int(round(t * 1e6)) + PERIOD_US, _sensors(), None)
+    assert h.trusted & MAG.bit and h.bits == ALL_BITS & ~BARO.bit
+    # The pressure steps back by 113 hPa: implausible again, the second within the window: failed.
+    assert not h.trusted & BARO.bit
+
+
 def test_gps_fix_lost_and_regained() -> None:
     h = SensorHealth()
     assert h.failure() == "Gyro: no valid data"  # nothing seen yet

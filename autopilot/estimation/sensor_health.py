@@ -172,8 +172,10 @@ H_PREV = 25
 H_PRESS_T, H_PRESS_V, H_GPS_T, H_GPS_INT, H_GPS_FIX, H_GPS_SATS = 38, 39, 40, 41, 42, 43
 """Newest barometer sample (time, hPa; time -inf before any); newest GPS message time (-inf before
 any) and the interval before it (-1 until two came); its fix type and satellites."""
-H_IMPLAUSIBLE, H_STUCK, H_REJECTED, H_SIZE = 44, 45, 46, 47
-"""Bits of the units now unhealthy for implausible data, stuck data, the estimator's rejection."""
+H_IMPLAUSIBLE, H_STUCK, H_REJECTED, H_ODD_NOW, H_SIZE = 44, 45, 46, 47, 48
+"""Bits of the units now unhealthy for implausible data, stuck data, the estimator's rejection; then
+(H_ODD_NOW) bits of the magnetometer or barometer if its sample in the newest frame is fresh and
+implausible, healthy or not (see SensorHealth.trusted)."""
 
 (L_IMU_TO, L_MAG_TO, L_BARO_TO, L_GPS_TO, L_GPS_MISSED, L_ACC_FS, L_GYRO_FS, L_ACC_MAX, L_GYRO_MAX, L_MAG_MIN,
  L_MAG_MAX, L_P_MIN, L_P_MAX, L_P_STEP, L_STUCK, L_GPS_STUCK, L_REJECT, L_JUDGE, L_SIZE) = (
@@ -266,6 +268,7 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
         hs[H_PRESS_T] = t
         hs[H_PRESS_V] = press
     imu_to, mag_to, baro_to = lim[L_IMU_TO], lim[L_MAG_TO], lim[L_BARO_TO]
+    odd_now = 0
     for u in range(4):
         if u == 0:
             fresh, ok, window = fields & FIELD_GYRO == FIELD_GYRO, ok_gyro, imu_to
@@ -286,6 +289,11 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
                 if t - hs[H_ODD + u] <= window:  # a second one within the window: a failed sensor
                     hs[H_BAD + u] = t
                 hs[H_ODD + u] = t
+                # A magnetometer or barometer value out of range (or a pressure step) is no measurement
+                # at all. An IMU vector outside the range sphere can be one: an impact (a touchdown
+                # reads 2155 deg/s with every axis within the 2000 deg/s full scale), which is fused.
+                if u >= 2:
+                    odd_now |= _UNIT_BITS[u]
         # The estimator's verdict counts only on samples it was given (fresh and plausible).
         ratio = ratio_mag if u == 2 else (ratio_baro if u == 3 else 0.0)
         if not (fresh and ok) or not ratio >= 1.0:
@@ -324,6 +332,7 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
     hs[H_IMPLAUSIBLE] = implausible
     hs[H_STUCK] = stuck
     hs[H_REJECTED] = rejected
+    hs[H_ODD_NOW] = odd_now
     return bits
 
 
@@ -419,9 +428,15 @@ class SensorHealth:
 
     @property
     def trusted(self) -> int:
-        """Bits of the units whose samples the estimator must not see: unhealthy, except those only
-        its own gate rejects (it leaves their samples out already, and must keep testing them)."""
-        return self.bits | int(self.state[H_REJECTED])
+        """Bits of the units whose newest samples the estimator may see: the healthy ones and those only
+        its own gate rejects (it leaves their samples out already, and must keep testing them), less a
+        magnetometer or barometer whose newest sample is implausible. One implausible sample does not
+        fail a sensor, but such a value is no measurement: fused or averaged into an alignment (the
+        first sample of a garbage barometer while the EKF re-aligns), it would start the height far off
+        with a tight variance, and the filter would reject every good sample after it. (An implausible
+        IMU sample can be a real impact and is fused; two fail the unit and the filter re-aligns.)"""
+        st = self.state
+        return (self.bits | int(st[H_REJECTED])) & ~int(st[H_ODD_NOW])
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(severity, text) of the changes since the last call, for STATUSTEXT."""

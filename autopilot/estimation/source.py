@@ -56,11 +56,15 @@ _UNITS_MASK = GYRO.bit | ACCEL.bit | MAG.bit | BARO.bit
 
 
 def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
-    """The sensor vector with the fields_updated bits of every unit SensorHealth calls unhealthy cleared.
+    """The sensor vector with the fields_updated bits of every unit not in health_bits cleared.
 
+    health_bits: ``SensorHealth.trusted``, which leaves out the unhealthy units and a magnetometer or
+    barometer whose sample in this frame is implausible (the first garbage sample, before the unit
+    is called failed).
     The filter then treats such a unit as switched off (it holds the last good IMU sample for a
-    moment, then re-aligns; it skips the magnetometer and barometer), instead of integrating the
-    values of a unit that sends garbage as fresh. The input is returned as it is when all are healthy.
+    moment, then re-aligns; it skips the magnetometer and barometer, in fusion and in the alignment's
+    averages), instead of integrating the values of a unit that sends garbage as fresh. The input is
+    returned as it is when all are trusted.
     """
     if health_bits & _UNITS_MASK == _UNITS_MASK:
         return sensors
@@ -126,8 +130,8 @@ class EstimateSource:
         ekf, health = self.ekf, self.health
         ratio_mag, ratio_baro = ekf.test_ratios
         bits = health.update(t_us, frame.sensors, frame.gps, ratio_mag, ratio_baro)
-        # The filter sees only what the health monitor trusts (the raw vector stays for telemetry);
-        # a stuck receiver's repeated fix is withheld like a missing one.
+        # The filter sees only what the health monitor trusts, not even one implausible mag or baro sample
+        # (the raw vector stays for telemetry); a stuck receiver's repeated fix is withheld like a missing one.
         trusted = health.trusted
         gps = frame.gps if trusted & GPS.bit or not health.stuck & GPS.bit else None
         est = ekf.step(t_us, mask_unhealthy(frame.sensors, trusted), gps)

@@ -26,6 +26,10 @@ Two failures send fresh, in-range values and need other cues (MAV_CMD_INJECT_FAI
   source whose innovations keep failing. Judged for the barometer and the magnetometer, whose raw
   test ratios the filter reports every sample. The filter already leaves such samples out (its gate),
   so such a unit is reported but not hidden from it; it is healthy again once its samples pass.
+  What this catches depends on the gates: WRONG's +10 m barometer (4x its gate) is flagged in ~1.1 s;
+  WRONG's 45 deg magnetometer sits at the default heading gate (EKF2_HDG_GATE x EKF2_HEAD_NOISE = 45
+  deg) and is accepted, as WRONG's gyro / accelerometer offsets are absorbed by the bias states and
+  GPS's smooth drift by the velocity fusion: no monitor without a redundant sensor can see those.
 
 Timeouts follow the spirit of PX4's sensor timeouts (a few samples of the slowest rate, well
 under a second), so a failure is reported within the time a ground station would notice it.
@@ -168,8 +172,10 @@ H_PREV = 25
 H_PRESS_T, H_PRESS_V, H_GPS_T, H_GPS_INT, H_GPS_FIX, H_GPS_SATS = 38, 39, 40, 41, 42, 43
 """Newest barometer sample (time, hPa; time -inf before any); newest GPS message time (-inf before
 any) and the interval before it (-1 until two came); its fix type and satellites."""
-H_IMPLAUSIBLE, H_STUCK, H_REJECTED, H_SIZE = 44, 45, 46, 47
-"""Bits of the units now unhealthy for implausible data, stuck data, the estimator's rejection."""
+H_IMPLAUSIBLE, H_STUCK, H_REJECTED, H_ODD_NOW, H_SIZE = 44, 45, 46, 47, 48
+"""Bits of the units now unhealthy for implausible data, stuck data, the estimator's rejection; then
+(H_ODD_NOW) bits of the magnetometer or barometer if its sample in the newest frame is fresh and
+implausible, healthy or not (see SensorHealth.trusted)."""
 
 (L_IMU_TO, L_MAG_TO, L_BARO_TO, L_GPS_TO, L_GPS_MISSED, L_ACC_FS, L_GYRO_FS, L_ACC_MAX, L_GYRO_MAX, L_MAG_MIN,
  L_MAG_MAX, L_P_MIN, L_P_MAX, L_P_STEP, L_STUCK, L_GPS_STUCK, L_REJECT, L_JUDGE, L_SIZE) = (
@@ -262,6 +268,7 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
         hs[H_PRESS_T] = t
         hs[H_PRESS_V] = press
     imu_to, mag_to, baro_to = lim[L_IMU_TO], lim[L_MAG_TO], lim[L_BARO_TO]
+    odd_now = 0
     for u in range(4):
         if u == 0:
             fresh, ok, window = fields & FIELD_GYRO == FIELD_GYRO, ok_gyro, imu_to
@@ -282,6 +289,11 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
                 if t - hs[H_ODD + u] <= window:  # a second one within the window: a failed sensor
                     hs[H_BAD + u] = t
                 hs[H_ODD + u] = t
+                # A magnetometer or barometer value out of range (or a pressure step) is no measurement
+                # at all. An IMU vector outside the range sphere can be one: an impact (a touchdown
+                # reads 2155 deg/s with every axis within the 2000 deg/s full scale), which is fused.
+                if u >= 2:
+                    odd_now |= _UNIT_BITS[u]
         # The estimator's verdict counts only on samples it was given (fresh and plausible).
         ratio = ratio_mag if u == 2 else (ratio_baro if u == 3 else 0.0)
         if not (fresh and ok) or not ratio >= 1.0:
@@ -310,7 +322,8 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
         if t - hs[H_BAD + u] <= window:
             implausible |= bit
         elif t - hs[H_LAST + u] <= window:
-            if lim[L_JUDGE + u] != 0.0 and t - hs[H_RUN + u] > (lim[L_GPS_STUCK] if u == 4 else lim[L_STUCK]):
+            # The run up to the newest fresh sample: a unit that stopped sending (OFF) is late, not stuck.
+            if lim[L_JUDGE + u] != 0.0 and hs[H_LAST + u] - hs[H_RUN + u] > (lim[L_GPS_STUCK] if u == 4 else lim[L_STUCK]):
                 stuck |= bit
             elif t - hs[H_REJ + u] > lim[L_REJECT]:
                 rejected |= bit
@@ -319,6 +332,7 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
     hs[H_IMPLAUSIBLE] = implausible
     hs[H_STUCK] = stuck
     hs[H_REJECTED] = rejected
+    hs[H_ODD_NOW] = odd_now
     return bits
 
 
@@ -414,9 +428,15 @@ class SensorHealth:
 
     @property
     def trusted(self) -> int:
-        """Bits of the units whose samples the estimator must not see: unhealthy, except those only
-        its own gate rejects (it leaves their samples out already, and must keep testing them)."""
-        return self.bits | int(self.state[H_REJECTED])
+        """Bits of the units whose newest samples the estimator may see: the healthy ones and those only
+        its own gate rejects (it leaves their samples out already, and must keep testing them), less a
+        magnetometer or barometer whose newest sample is implausible. One implausible sample does not
+        fail a sensor, but such a value is no measurement: fused or averaged into an alignment (the
+        first sample of a garbage barometer while the EKF re-aligns), it would start the height far off
+        with a tight variance, and the filter would reject every good sample after it. (An implausible
+        IMU sample can be a real impact and is fused; two fail the unit and the filter re-aligns.)"""
+        st = self.state
+        return (self.bits | int(st[H_REJECTED])) & ~int(st[H_ODD_NOW])
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(severity, text) of the changes since the last call, for STATUSTEXT."""

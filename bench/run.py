@@ -176,7 +176,7 @@ def _per_step_lines(log_dir: Path) -> list[str]:
     lines = []
     for log in sorted(log_dir.glob("*")):
         for line in log.read_text(errors="replace").splitlines():
-            if line.startswith(("quad-sitl: stopped", "quad-autopilot: stopped")):
+            if "per step" in line or "per period" in line:
                 lines.append(line.strip())
     return lines
 

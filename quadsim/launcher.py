@@ -408,6 +408,7 @@ class VehicleProcesses:
             health_check=self.check_alive,
             min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
             on_statustext=self._on_statustext,
+            off_core=self._pair_core(),
         )
 
     def _come_up(self, cold: bool = False) -> None:
@@ -544,16 +545,25 @@ class VehicleProcesses:
             logf.write(f"$ {' '.join(cmd)}\n".encode())
             logf.flush()
             self._procs[name] = proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf, stderr=subprocess.STDOUT)
-        if self.pin_cpu and hasattr(os, "sched_setaffinity"):
-            # Lockstep is strictly sequential, so the pair loses nothing on one core and gains a lot:
-            # a hand-off to a process on another (idle) vCPU costs ~40 us of wake-up here, ~3 us on the same one.
-            if self._core is None:
-                assert self._lock is not None
-                self._core = self._lock.choose_core(sorted(os.sched_getaffinity(0)))
+        core = self._pair_core()
+        if core is not None:
             try:
-                os.sched_setaffinity(proc.pid, {self._core})
+                os.sched_setaffinity(proc.pid, {core})
             except OSError:  # the process already ended; check_alive reports it
                 pass
+
+    def _pair_core(self) -> int | None:
+        """The core both processes run on (chosen once, ``pin_cpu``), or None when they are not pinned.
+
+        Lockstep is strictly sequential, so the pair loses nothing on one core and gains a lot: a
+        hand-off to a process on another (idle) vCPU costs ~40 us of wake-up here, ~3 us on the same one.
+        """
+        if not (self.pin_cpu and hasattr(os, "sched_setaffinity")):
+            return None
+        if self._core is None:
+            assert self._lock is not None
+            self._core = self._lock.choose_core(sorted(os.sched_getaffinity(0)))
+        return self._core
 
     def check_alive(self) -> str | None:
         """None while both processes run; else which one ended, with its exit code and log tail."""

@@ -23,6 +23,7 @@ import math
 import signal
 import socket
 import sys
+import struct
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -524,8 +525,9 @@ class SimServer:
         # One timeout for good, not one per datagram (settimeout and the arithmetic for it were a
         # per-period cost): after any datagram, and when RESEND_INTERVAL_S passes in silence, the
         # state is re-sent if RESEND_INTERVAL_S has gone by since it was last sent. A silent
-        # autopilot is so re-sent to every 0.5 to 1 s.
-        sock.settimeout(RESEND_INTERVAL_S)
+        # autopilot is so re-sent to every 0.5 to 1 s. The kernel's receive time-out, not Python's
+        # socket time-out: that one polls before every receive, two system calls a period instead of one.
+        set_receive_timeout(sock, RESEND_INTERVAL_S)
         # Received into the decoder's buffer: its fast path reads it in place, no bytes object a period.
         decoder = self.decoder
         recv, rx = sock.recvfrom_into, decoder.rx
@@ -536,7 +538,7 @@ class SimServer:
             t0 = clock()
             try:
                 n, addr = recv(rx)
-            except TimeoutError:
+            except (BlockingIOError, TimeoutError):  # SO_RCVTIMEO ran out (EAGAIN)
                 n = -1
             except OSError:  # e.g. ICMP port unreachable from an earlier send to a vanished autopilot
                 continue
@@ -908,6 +910,17 @@ class SimServer:
         from sitl.reset import on_reboot_command  # sitl.reset imports this module
 
         on_reboot_command(self, msg)
+
+
+def set_receive_timeout(sock: socket.socket, seconds: float) -> None:
+    """Make ``sock`` blocking with a kernel receive time-out (SO_RCVTIMEO): a receive that waits longer
+    raises BlockingIOError, in the one system call of the receive itself."""
+    sock.settimeout(None)
+    if sys.platform == "win32":  # a DWORD of milliseconds
+        value = struct.pack("<L", max(1, int(seconds * 1000)))
+    else:  # a struct timeval
+        value = struct.pack("@ll", int(seconds), int((seconds % 1.0) * 1e6))
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, value)
 
 
 def _sensor_param_names() -> frozenset[str]:

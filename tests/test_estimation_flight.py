@@ -64,15 +64,16 @@ def _assert_goals_except_tilt(err, steps: int) -> None:
     assert err.horizontal_m > 0.01 and err.tilt_deg > 0.01, _describe(err)
 
 
-# Tilt. The goal (0.5 deg RMS) holds for an accelerometer without bias (the calibrated test below);
-# with the default turn-on bias (SIM_ACC1_BON = 0.05 m/s^2 per axis) seed 7 draws 0.105 m/s^2 on x,
-# and in hover a horizontal bias b cannot be told from a tilt of b / g = 0.6 deg (no estimator
-# fusing GPS and a magnetometer can: only the specific force's direction tells tilt, and the bias
-# moves it; the square, flown without yawing, does not reveal it either). So with the default noise
-# the tilt bound is the measured one with a margin, not the goal: seed 7 gave 0.71-0.80 deg RMS in
-# hover and 0.77-0.82 over the square (as the EKF changed during issue 7), and 0.2-0.37 deg with a
-# calibrated accelerometer; seeds 7-11 gave 0.39-0.86 in hover and 0.65-0.93 over the square.
-TILT_BOUND_DEG = 1.0
+# Tilt. In hover a horizontal accelerometer bias b cannot be told from a tilt of b / g (no estimator
+# fusing GPS and a magnetometer heading can), and the square, flown without yawing, shows it only
+# through its 9 deg of pitch on the legs. With PX4's generic EKF2_ABIAS_INIT (0.2) and
+# EKF2_ACC_B_NOISE (0.003) the filter pushed the vertical residual of the walking z bias into the
+# horizontal bias there (0.79 deg RMS over the square, seeds 7-9 median); with this vehicle's values
+# (autopilot/estimation/params.py, docs/sensors.md "Accelerometer bias and the estimator's tilt")
+# seed 7 gave 0.31 deg in hover and 0.39 over the square, so the goal itself is the bound.
+TILT_BOUND_DEG = GOALS["tilt_deg"]
+GOAL_SEEDS = (7, 8, 9)
+"""Issue 7's goals are medians over these seeds (``bench/estimation_error.py --repeat 3``)."""
 
 
 def test_hover_at_10_m_estimation_error(tmp_path: Path) -> None:
@@ -100,6 +101,19 @@ def test_with_a_calibrated_accelerometer_the_tilt_goal_is_met(tmp_path: Path, fl
     flight, err = fly_it(tmp_path, SEED, params=CALIBRATED_ACC)
     _assert_goals_except_tilt(err, int((flight.window[1] - flight.window[0]) * 250))
     assert err.tilt_deg < GOALS["tilt_deg"], _describe(err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fly_it", [fly_hover, fly_square], ids=["hover", "square"])
+def test_goals_hold_as_medians_over_seeds_7_to_9(tmp_path: Path, fly_it) -> None:
+    # The issue's measure: the median over three seeds of each RMS error. One seed alone can miss the
+    # tilt goal in hover (seed 8 draws a 0.08 m/s^2 y bias, unobservable there: 0.47 deg by itself).
+    runs = [fly_it(tmp_path / str(seed), seed)[1] for seed in GOAL_SEEDS]
+    for err in runs:
+        print(_describe(err))
+    for key, goal in GOALS.items():
+        median = float(np.median([getattr(err, key) for err in runs]))
+        assert median < goal, f"{key}: median {median:.3f} of {[round(getattr(e, key), 3) for e in runs]} >= {goal}"
 
 
 def test_truth_source_has_no_estimation_error(tmp_path: Path) -> None:

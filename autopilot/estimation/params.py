@@ -6,9 +6,10 @@ parameter table gathers) and ``EkfParams.from_store`` reads the values back, con
 Defaults are PX4's (src/modules/ekf2/params_*.yaml, module.yaml). Where PX4 has no parameter for a
 choice this estimator makes, the name keeps PX4's style and the description says "not PX4":
 EKF2_GPS_RST_T and EKF2_GPS_RST_VT (see ``autopilot.estimation.ekf`` for the reset policy).
-Two defaults are this airframe's, not PX4's generic ones: EKF2_DRAG_CTRL = 1 (PX4: 0) and EKF2_MCOEF =
+Four defaults are this airframe's, not PX4's generic ones: EKF2_DRAG_CTRL = 1 (PX4: 0) and EKF2_MCOEF =
 the model's drag A/m. Without drag fusion a hovering multicopter's horizontal velocity is unobservable
 once GNSS is lost, and a 0.05 m/s^2 tilt/accelerometer-bias residual alone puts it 10 m off in 20 s.
+And EKF2_ABIAS_INIT / EKF2_ACC_B_NOISE describe this vehicle's accelerometer (``_AIRFRAME_ABIAS_INIT``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,19 @@ _AIRFRAME_MCOEF = 0.25 / 0.468
 """EKF2_MCOEF of this vehicle, 1/s: the model's linear drag A_x / m (Luukkonen Eq. 21, 0.25 kg/s over
 0.468 kg; quadcore.model.params.VehicleParams). PX4's default (0.15) is a generic airframe's; PX4's
 airframe files set it per vehicle, as this default does (a plant with other drag needs its own value)."""
+_AIRFRAME_ABIAS_INIT = 0.05
+"""EKF2_ABIAS_INIT of this vehicle, m/s^2: the 1-sigma accelerometer bias of its (calibrated) IMU over a
+flight, from the simulated sensor's statistics (docs/sensors.md): the turn-on residual SIM_ACC1_BON =
+0.02 and the walk SIM_ACC1_RW = 0.006 m/s^2/sqrt(s), sqrt(0.02^2 + 0.006^2 x 60 s) = 0.05 a minute after
+boot. PX4's 0.2 (ArduPilot EKF3's is the same) is an uncalibrated unit's spread. Why it matters: in
+level flight the horizontal bias and the tilt are one unobservable sum (b / g), so the prior decides how
+far apart the filter lets them drift; with 0.2 (1.2 deg of tilt) the vertical channel's residual of the
+walking z bias, seen through the 9 deg pitch of a 3 m/s leg, was pushed into the horizontal bias and
+the tilt (seed 8: 0.2 m/s^2 wrong on y, 1.3 deg of tilt error; docs/sensors.md, Accelerometer bias)."""
+_AIRFRAME_ACC_B_NOISE = 0.01
+"""EKF2_ACC_B_NOISE of this vehicle, m/s^3: PX4's maximum. The simulated walk (0.006 m/s^2/sqrt(s)) would
+need 0.06 in PX4's units (variance noise^2 x 0.01 s per second, see ``EkfParams.acc_b_noise``), beyond
+PX4's range; PX4's default 0.003 lets the filter's bias walk 0.0003 m/s^2/sqrt(s), 20 times slower."""
 
 # (name, default, ptype, min, max, unit, description), in PX4's units.
 EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
@@ -54,9 +68,11 @@ EKF2_PARAM_SPECS: tuple[tuple[str, float, str, float, float, str, str], ...] = (
     ("EKF2_DECL_TYPE", 3, _I, 0, 3, "", "Declination bits: 0 from the geomagnetic model at the origin"),
     ("EKF2_ACC_NOISE", 0.35, _R, 0.01, 1.0, "m/s^2", "Accelerometer noise for covariance prediction"),
     ("EKF2_GYR_NOISE", 0.015, _R, 0.0001, 0.1, "rad/s", "Rate gyro noise for covariance prediction"),
-    ("EKF2_ACC_B_NOISE", 0.003, _R, 0.0, 0.01, "m/s^3", "Process noise for IMU accelerometer bias prediction"),
+    ("EKF2_ACC_B_NOISE", _AIRFRAME_ACC_B_NOISE, _R, 0.0, 0.01, "m/s^3",
+     "Process noise for IMU accelerometer bias prediction (PX4 0.003; this IMU's walk needs PX4's maximum)"),
     ("EKF2_GYR_B_NOISE", 0.001, _R, 0.0, 0.01, "rad/s^2", "Process noise for IMU rate gyro bias prediction"),
-    ("EKF2_ABIAS_INIT", 0.2, _R, 0.0, 0.5, "m/s^2", "1-sigma IMU accelerometer switch-on bias"),
+    ("EKF2_ABIAS_INIT", _AIRFRAME_ABIAS_INIT, _R, 0.0, 0.5, "m/s^2",
+     "1-sigma IMU accelerometer switch-on bias (PX4 0.2, an uncalibrated unit; this one is calibrated)"),
     ("EKF2_GBIAS_INIT", 0.1, _R, 0.0, 0.2, "rad/s", "1-sigma IMU gyro switch-on bias"),
     ("EKF2_ANGERR_INIT", 0.1, _R, 0.0, 1.0, "rad", "1-sigma tilt angle uncertainty after gravity vector alignment"),
     ("EKF2_NOAID_TOUT", 5000000, _I, 500000, 10000000, "us",

@@ -71,6 +71,18 @@ def shuttle(t):
     return p, np.full(t.size, 0.3)
 
 
+def legs(t):
+    """Take-off to 10 m (20-28 s), then 20 m North, East, South and West (up to 3.75 m/s, 14 deg of
+    pitch), nose North throughout: the square mission's shape, flown without yawing."""
+    p = np.zeros((t.size, 3))
+    for i, (dn, de) in enumerate(((20.0, 0.0), (0.0, 20.0), (-20.0, 0.0), (0.0, -20.0))):
+        s = ramp(t, 30.0 + 12.0 * i, 40.0 + 12.0 * i)
+        p[:, 0] += dn * s
+        p[:, 1] += de * s
+    p[:, 2] = -10.0 * ramp(t, 20.0, 28.0)
+    return p, np.zeros(t.size)
+
+
 def make_truth(traj, duration, wind=(0.0, 0.0), mcoef=EkfParams().mcoef):
     t = (np.arange(int(round(duration / DT))) + 1) * DT
     p, yaw = traj(t)
@@ -229,6 +241,32 @@ def test_maneuvering_accuracy_and_bias_convergence():
     assert np.all(np.abs(bg_err) < 0.001)
     late = errors(res, 90.0)
     assert late["tilt"] < 0.25  # biases learnt: tilt error well under the hover ambiguity
+
+
+def test_walking_vertical_accel_bias_does_not_leak_into_the_tilt_on_level_legs():
+    """The square's failure mode (docs/sensors.md, "Accelerometer bias and the estimator's tilt").
+
+    Without yawing, the horizontal bias and the tilt are one sum; pitched on a leg, the vertical channel
+    sees the horizontal bias. With PX4's generic EKF2_ABIAS_INIT 0.2 / EKF2_ACC_B_NOISE 0.003 the filter
+    explained the walking z bias's vertical residual with the loosely known horizontal bias, and the tilt
+    followed; with this vehicle's values it does not.
+    """
+    truth = make_truth(legs, 90.0)
+    bias = np.tile([0.02, -0.02, 0.0], (truth["t"].size, 1))
+    bias[:, 2] = 0.05 * truth["t"] / 90.0  # z walks 0.05 m/s^2 in 90 s (SIM_ACC1_RW 0.006 x sqrt(70 s))
+    generic = replace(PARAMS, abias_init=0.2, acc_b_noise=0.003)
+    out = {}
+    for name, params in (("this vehicle's", PARAMS), ("PX4's generic", generic)):
+        res = run(truth, params, seed=4, acc_bias=bias, gm_sigma=0.15)
+        out[name] = (errors(res, 30.0), res["ekf"].accel_bias[:2] - bias[-1, :2])
+        print(f"legs, {name} EKF2_ABIAS_INIT / EKF2_ACC_B_NOISE: tilt {out[name][0]['tilt']:.3f} deg, "
+              f"horizontal accel bias error {out[name][1]}")
+    e, ba_err = out["this vehicle's"]
+    assert e["tilt"] < 0.25 and e["h"] < 0.3 and e["v"] < 0.2 and e["heading"] < 2.0
+    assert np.all(np.abs(ba_err) < 0.03)  # measured 0.022 on x (unobservable before the legs), 0.003 on y
+    # The mechanism is real: the generic prior lets the bias go wrong (0.05 on y), and the tilt with it.
+    assert np.max(np.abs(out["PX4's generic"][1])) > 1.5 * np.max(np.abs(ba_err))
+    assert out["PX4's generic"][0]["tilt"] > 1.5 * e["tilt"]
 
 
 # ------------------------------------------------------------------ glitches, loss

@@ -33,7 +33,7 @@ _AIRFRAME_ABIAS_INIT = 0.05
 """EKF2_ABIAS_INIT of this vehicle, m/s^2: the 1-sigma accelerometer bias of its (calibrated) IMU over a
 flight, from the simulated sensor's statistics (docs/sensors.md): the turn-on residual SIM_ACC1_BON =
 0.02 and the walk SIM_ACC1_RW = 0.006 m/s^2/sqrt(s), sqrt(0.02^2 + 0.006^2 x 60 s) = 0.05 a minute after
-boot. PX4's 0.2 (ArduPilot EKF3's is the same) is an uncalibrated unit's spread. Why it matters: in
+boot. PX4's 0.2 is an uncalibrated unit's spread. Why it matters: in
 level flight the horizontal bias and the tilt are one unobservable sum (b / g), so the prior decides how
 far apart the filter lets them drift; with 0.2 (1.2 deg of tilt) the vertical channel's residual of the
 walking z bias, seen through the 9 deg pitch of a 3 m/s leg, was pushed into the horizontal bias and

@@ -9,7 +9,8 @@ EKF2_GPS_RST_T and EKF2_GPS_RST_VT (see ``autopilot.estimation.ekf`` for the res
 Four defaults are this airframe's, not PX4's generic ones: EKF2_DRAG_CTRL = 1 (PX4: 0) and EKF2_MCOEF =
 the model's drag A/m. Without drag fusion a hovering multicopter's horizontal velocity is unobservable
 once GNSS is lost, and a 0.05 m/s^2 tilt/accelerometer-bias residual alone puts it 10 m off in 20 s.
-And EKF2_ABIAS_INIT / EKF2_ACC_B_NOISE describe this vehicle's accelerometer (``_AIRFRAME_ABIAS_INIT``).
+EKF2_ABIAS_INIT and EKF2_ACC_B_NOISE describe this vehicle's calibrated accelerometer (see
+``_AIRFRAME_ABIAS_INIT``): with PX4's generic values the tilt error over the square mission was 0.79 deg.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ _AIRFRAME_ABIAS_INIT = 0.05
 """EKF2_ABIAS_INIT of this vehicle, m/s^2: the 1-sigma accelerometer bias of its (calibrated) IMU over a
 flight, from the simulated sensor's statistics (docs/sensors.md): the turn-on residual SIM_ACC1_BON =
 0.02 and the walk SIM_ACC1_RW = 0.006 m/s^2/sqrt(s), sqrt(0.02^2 + 0.006^2 x 60 s) = 0.05 a minute after
-boot. PX4's 0.2 is an uncalibrated unit's spread. Why it matters: in
-level flight the horizontal bias and the tilt are one unobservable sum (b / g), so the prior decides how
-far apart the filter lets them drift; with 0.2 (1.2 deg of tilt) the vertical channel's residual of the
+boot. PX4's 0.2 is an uncalibrated unit's spread. Why it matters: in level flight the horizontal bias
+and the tilt are one unobservable sum (b / g), so the prior decides how far apart the filter lets them
+drift; with 0.2 (1.2 deg of tilt) the vertical channel's residual of the
 walking z bias, seen through the 9 deg pitch of a 3 m/s leg, was pushed into the horizontal bias and
 the tilt (seed 8: 0.2 m/s^2 wrong on y, 1.3 deg of tilt error; docs/sensors.md, Accelerometer bias)."""
 _AIRFRAME_ACC_B_NOISE = 0.01

@@ -291,3 +291,29 @@ def test_leg_motion_is_reference_on_floats():
         ref = leg.reference(t)
         assert np.allclose(pos, ref.pos, atol=1e-12) and np.allclose(vel, ref.vel, atol=1e-12)
         assert np.allclose(acc, ref.acc, atol=1e-12)
+
+
+def test_compiled_leg_motion_equals_the_python_evaluation_bit_for_bit():
+    """Leg.motion (compiled) against JounceProfile.at (CPython: libm pow for tau**2, tau**3) projected
+    on the leg, on every piece of a cruising leg, a short one (c = 0: coinciding piece starts) and a
+    zero-length one: the same floats, not just close."""
+    from autopilot.trajectory.jounce import Leg
+
+    rng = np.random.default_rng(np.random.SeedSequence(2917).spawn(1)[0])
+    legs = [Leg.plan(np.array([1.0, -2.0, 3.0]), np.array([61.0, 22.0, 15.0]), 10.0, 5.0, 2.0),
+            Leg.plan(np.array([0.3, 0.1, 2.0]), np.array([0.9, -0.4, 2.5]), 3.25, 5.0, 2.0),
+            Leg.plan(np.array([4.0, 4.0, 4.0]), np.array([4.0, 4.0, 4.0]), 1.0, 5.0, 2.0)]  # fmt: skip
+    differing = 0
+    for leg in legs:
+        starts = leg.profile._pieces_py[0]
+        times = np.concatenate((rng.uniform(leg.t0 - 1.0, leg.t_end + 1.0, 4000), leg.t0 + np.array(starts)))
+        (ux, uy, uz), (x0, y0, z0) = leg._unit_py, leg._start_py
+        for t in times.tolist():
+            if t >= leg.t_end:
+                continue
+            s, v, a, _, _ = leg.profile.at(t - leg.t0)
+            expected = ((x0 + s * ux, y0 + s * uy, z0 + s * uz), (v * ux, v * uy, v * uz), (a * ux, a * uy, a * uz))
+            got = leg.motion(t)
+            differing += got != expected
+    assert differing == 0
+    assert legs[1].profile.c == 0.0  # the short leg really has coinciding piece starts

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 _PI = math.pi
 _K_VA = _PI * (_PI + 4.0) / (3.0 * (_PI**2 + 4.0))
@@ -43,6 +44,44 @@ def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
     return snap, jerk, acc, vel, pos
 
 
+# Columns of ``JounceProfile._table``: one row per piece, for the compiled scalar evaluation.
+_C_START, _C_AMP, _C_OM, _C_OM2, _C_OM3, _C_J0, _C_A0, _C_V0, _C_P0 = range(9)
+
+
+@njit(cache=True, error_model="numpy")
+def _leg_motion(tc, table, geom, two, three):
+    """``JounceProfile.at`` + ``Leg.motion``'s projection in one compiled call, bit for bit the same:
+    ((x, y, z), (vx, vy, vz), (ax, ay, az)) at profile time tc = max(t - t0, 0), s.
+
+    The same operations in the same order as ``_half_sine_integrals`` with math.sin/math.cos. CPython's
+    ``tau**2`` and ``tau**3`` call libm pow; Numba would turn a constant exponent into multiplications
+    (x*x*x rounds twice and differs from pow in the last bit), so the exponents come in as run-time
+    values (``two``, ``three``) and libm pow is called here too. om**2, om**3 are the table's, from Python.
+    ``geom`` is (unit direction, start), m.
+    """
+    # bisect.bisect_right(starts, tc) - 1, clamped to [0, 7]
+    lo, hi = 0, 8
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if tc < table[mid, _C_START]:
+            hi = mid
+        else:
+            lo = mid + 1
+    i = min(max(lo - 1, 0), 7)
+    row = table[i]
+    tau = tc - row[_C_START]
+    A, om = row[_C_AMP], row[_C_OM]
+    j0, a0, v0 = row[_C_J0], row[_C_A0], row[_C_V0]
+    s, c = math.sin(om * tau), math.cos(om * tau)
+    k = A / om
+    tau2, tau3 = tau**two, tau**three
+    acc = a0 + j0 * tau + k * (tau - s / om)
+    vel = v0 + a0 * tau + j0 * tau2 / 2 + k * (tau2 / 2 + (c - 1.0) / row[_C_OM2])
+    pos = row[_C_P0] + v0 * tau + a0 * tau2 / 2 + j0 * tau3 / 6 + k * (tau3 / 6 + (s - om * tau) / row[_C_OM3])
+    ux, uy, uz, x0, y0, z0 = geom[0], geom[1], geom[2], geom[3], geom[4], geom[5]
+    return (x0 + pos * ux, y0 + pos * uy, z0 + pos * uz), (vel * ux, vel * uy, vel * uz), (acc * ux, acc * uy, acc * uz)
+
+
 @dataclass(frozen=True)
 class JounceProfile:
     """A rest-to-rest scalar motion: Eq. 28 (ERRATA E9), a cruise of c seconds, then its mirror image."""
@@ -65,6 +104,10 @@ class JounceProfile:
         starts, amps, oms, states = self._pieces  # type: ignore[attr-defined]
         # The same pieces as plain floats, for the scalar path (at): no NumPy dispatch per control step.
         object.__setattr__(self, "_pieces_py", (starts.tolist(), amps.tolist(), oms.tolist(), states.tolist()))
+        # And as one table for the compiled path (``_leg_motion``); om**2 and om**3 by CPython's pow, as in ``at``.
+        om_py = oms.tolist()
+        table = np.column_stack((starts, amps, oms, [o**2 for o in om_py], [o**3 for o in om_py], states))
+        object.__setattr__(self, "_table", np.ascontiguousarray(table))
 
     def _build_pieces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Start times, amplitudes, frequencies and initial states (jerk, acc, vel, pos) of the 8 pieces."""
@@ -240,6 +283,7 @@ class Leg:
         object.__setattr__(self, "_unit_py", tuple(self._unit.tolist()))  # type: ignore[attr-defined]
         object.__setattr__(self, "_start_py", tuple(start.tolist()))
         object.__setattr__(self, "_end_py", tuple(end.tolist()))
+        object.__setattr__(self, "_geom", np.concatenate((self._unit, start)))  # type: ignore[attr-defined]
         object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
 
     @classmethod
@@ -282,9 +326,8 @@ class Leg:
         if t >= self._t_end:  # type: ignore[attr-defined]
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-        s, v, a, _, _ = self.profile.at(t - self.t0)
-        (ux, uy, uz), (x0, y0, z0) = self._unit_py, self._start_py  # type: ignore[attr-defined]
-        return (x0 + s * ux, y0 + s * uy, z0 + s * uz), (v * ux, v * uy, v * uz), (a * ux, a * uy, a * uz)
+        # JounceProfile.at and the projection along the leg, compiled (the same values as in Python).
+        return _leg_motion(max(t - self.t0, 0.0), self.profile._table, self._geom, 2.0, 3.0)  # type: ignore[attr-defined]
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc, jerk, snap), each (N, 3), at the times t (N,), clamped like ``reference``."""

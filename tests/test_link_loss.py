@@ -121,10 +121,30 @@ def test_disabled_only_announces_except_after_a_finished_mission():
     off = LinkLossParams(action=0, timeout=2.0)
     state, d = evaluate(_heard(), 103.0, 53.0, off, HOLD_MODE, True)
     assert (d.action, d.severity, d.text) == (FailsafeAction.WARN, MAV_SEVERITY_WARNING, LOST_TEXT)
-    state, d = evaluate(state, 104.0, 54.0, off, MISSION, True, mission_finished=False)
+    state, d = evaluate(state, 104.0, 54.0, off, MISSION, True, mission_finished=lambda: False)
     assert d is None  # a mission still flying goes on
-    state, d = evaluate(state, 105.0, 55.0, off, MISSION, True, mission_finished=True)
+    state, d = evaluate(state, 105.0, 55.0, off, MISSION, True, mission_finished=lambda: True)
     assert d.action is FailsafeAction.RETURN  # PX4: no RC, no DLL action, mission done: return
+
+
+def test_mission_finished_is_asked_only_when_a_lost_links_action_is_decided_in_mission_mode():
+    off = LinkLossParams(action=0, timeout=2.0)
+    asked = []
+
+    def finished() -> bool:
+        asked.append(True)
+        return True
+
+    state = _heard()
+    for k in range(10):  # heard 1.0 s ago at most: the link is up, nothing to decide
+        state, d = evaluate(state, 100.0 + 0.1 * k, 50.0 + 0.1 * k, off, MISSION, True, mission_finished=finished)
+        assert d is None
+    state, d = evaluate(state, 103.0, 53.0, off, HOLD_MODE, True, mission_finished=finished)
+    assert asked == [] and d.action is FailsafeAction.WARN  # lost in Hold: the mission does not matter
+    state, d = evaluate(state, 104.0, 54.0, off, MISSION, True, mission_finished=finished)
+    assert len(asked) == 1 and d.action is FailsafeAction.RETURN
+    state, d = evaluate(state, 105.0, 55.0, off, MISSION, True, mission_finished=finished)
+    assert len(asked) == 1 and d is None  # acted once: not asked again
 
 
 def test_not_acted_on_in_land_nor_on_the_ground_but_once_out_of_them():

@@ -142,10 +142,18 @@ def due_action(params: LinkLossParams, mode: FlightMode, mission_finished: bool)
     return action
 
 
+def _never_finished() -> bool:
+    return False
+
+
 def evaluate(state: LinkLossState, wall_now: float | None, sim_now: float, params: LinkLossParams, mode: FlightMode,
-             flying: bool, mission_finished: bool = False) -> tuple[LinkLossState, Decision | None]:  # fmt: skip
+             flying: bool, mission_finished: Callable[[], bool] = _never_finished,
+             ) -> tuple[LinkLossState, Decision | None]:  # fmt: skip
     """One armed control step at wall time ``wall_now`` (None: unknown, counts as silent) and
-    simulator time ``sim_now``, s: the new state and the decision (announcement and action), if any."""
+    simulator time ``sim_now``, s: the new state and the decision (announcement and action), if any.
+
+    ``mission_finished`` answers whether the mission has been flown to its end; it is asked only
+    when a lost link's action is being decided in Mission mode (not on the steps with the link up)."""
     if not state.seen:
         return state, None
     if sim_now < state.last_sim:
@@ -161,7 +169,7 @@ def evaluate(state: LinkLossState, wall_now: float | None, sim_now: float, param
         if not flying:
             state = replace(state, acted=False)  # landed (or disarming): a new take-off meets the loss again
         return state, None
-    action = due_action(params, mode, mission_finished)
+    action = due_action(params, mode, mode is FlightMode.MISSION and mission_finished())
     if action is None or not flying:
         # Nothing to do now; the action waits for a take-off, a finished mission or a mode other than Land.
         return state, (Decision(FailsafeAction.WARN, MAV_SEVERITY_WARNING, LOST_TEXT) if announce else None)
@@ -175,10 +183,6 @@ def evaluate(state: LinkLossState, wall_now: float | None, sim_now: float, param
 def sim_seconds(est: Estimate) -> float:
     """The simulator's time of an estimate, s (its own time when it has no microseconds: in-process tests)."""
     return est.t if est.t_us is None else est.t_us / 1e6
-
-
-def _never_finished() -> bool:
-    return False
 
 
 class LinkLoss:
@@ -208,7 +212,6 @@ class LinkLoss:
         return regained
 
     def check(self, inputs: FailsafeInputs) -> Decision | None:
-        finished = inputs.mode is FlightMode.MISSION and self._mission_finished()
         self.state, decision = evaluate(self.state, inputs.wall_time, sim_seconds(inputs.est), self.params,
-                                        inputs.mode, inputs.flying, finished)  # fmt: skip
+                                        inputs.mode, inputs.flying, self._mission_finished)  # fmt: skip
         return decision

@@ -205,3 +205,30 @@ def test_rally_points_and_the_nearest_return_target():
         rally_from_items([item(0, 5100, 0, 0, z=math.inf, mission_type=2)])
     assert exc.value.result == M.MAV_MISSION_INVALID_PARAM7
     assert RallyPoint(1.0, 2.0, 3.0).relative
+
+
+def test_breach_prediction_with_the_remembered_clearance_equals_a_fresh_fences():
+    """The clearance memo only spares work: along a random walk through and out of a fence with an
+    inclusion polygon, an exclusion circle and GF_MAX_HOR_DIST / GF_MAX_VER_DIST, every prediction
+    and containment answer equals that of a fresh LocalFence (no memo), and the memo is used."""
+    from autopilot.navigation.geofence import LocalCircle, LocalFence, LocalPolygon
+
+    def make() -> LocalFence:
+        square = LocalPolygon(np.array([[-40.0, -40.0], [40.0, -40.0], [40.0, 40.0], [-40.0, 40.0]]), True)
+        return LocalFence((square,), (LocalCircle(np.array([10.0, 5.0]), 6.0, False),), 50.0, 20.0)
+
+    rng = np.random.default_rng(np.random.SeedSequence(7719).spawn(1)[0])
+    fence = make()
+    pos, answers, spared = np.array([0.0, 0.0, -5.0]), 0, 0
+    for _ in range(3000):
+        vel = rng.normal(0.0, 4.0, 3)
+        pos = pos + 0.4 * vel
+        pos[:2] = np.clip(pos[:2], -60.0, 60.0)
+        pos[2] = float(np.clip(pos[2], -25.0, 0.0))
+        memo_before = list(fence._clear)
+        got, expected = fence.breach_predicted(pos, vel, 3.0, 0.1, 1.0), make().breach_predicted(pos, vel, 3.0, 0.1, 1.0)
+        assert got == expected
+        assert fence.contains(pos[:2], -pos[2]) == make().contains(pos[:2], -pos[2])
+        answers += expected is not None
+        spared += memo_before == fence._clear and bool(memo_before)
+    assert answers > 300 and spared > 300  # both breaches and the memo's shortcut were exercised

@@ -438,6 +438,10 @@ class FenceViolation:
     """Why, e.g. "outside inclusion polygon 0" or "leg from 2 leaves the fence: exclusion circle 0"."""
 
 
+_CLEARANCE_SLACK = 1e-6
+"""m a disc must keep off the nearest boundary for ``LocalFence._surely_inside`` to trust it."""
+
+
 def stopping_distance(speed: float, max_decel: float, reaction_time: float = 0.0) -> float:
     """m travelled before rest: reaction at constant speed, then constant deceleration (d = v t + v^2 / 2a)."""
     if not (max_decel > 0.0 and math.isfinite(max_decel)):
@@ -461,11 +465,20 @@ class LocalFence:
     return_point: tuple[float, float, float] | None = None
     """The fence return point, NED m, if the fence has one."""
     _zones: tuple = field(init=False, repr=False)
+    _clear: list = field(init=False, repr=False)
+    """[north, east, clearance]: a position found inside horizontally and its distance, m, to the nearest
+    horizontal boundary (``_remember_clearance``); empty until one is found. A memo of the geometry:
+    answers do not depend on it, only how much is recomputed."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_zones", tuple(
             [(f"{'inclusion' if z.inclusion else 'exclusion'} polygon {i}", z) for i, z in enumerate(self.polygons)]
             + [(f"{'inclusion' if z.inclusion else 'exclusion'} circle {i}", z) for i, z in enumerate(self.circles)]))
+        object.__setattr__(self, "_clear", [])
+        # Every polygon edge as (start, direction), for the distance to the nearest boundary.
+        edges = [(v, np.roll(v, -1, axis=0) - v) for v in (z.vertices for z in self.polygons)]
+        object.__setattr__(self, "_edges", (np.concatenate([a for a, _ in edges]), np.concatenate([d for _, d in edges]))
+                           if edges else None)  # fmt: skip
 
     @property
     def active(self) -> bool:
@@ -491,6 +504,40 @@ class LocalFence:
             return BreachKind.FENCE, f"outside {names[0]}" if len(names) == 1 else "outside every inclusion zone"
         return None
 
+    # -------------------------------------------------------- clearance (what spares the tests above)
+
+    def _boundary_distance(self, n: float, e: float) -> float:
+        """Distance, m, from (n, e) to the nearest horizontal boundary: polygon edge, circle, GF_MAX_HOR_DIST."""
+        dist = math.inf
+        if self.max_hor_dist > 0.0:
+            dist = abs(self.max_hor_dist - math.hypot(n, e))
+        for z in self.circles:
+            dist = min(dist, abs(math.hypot(n - float(z.center[0]), e - float(z.center[1])) - z.radius))
+        if self._edges is not None:  # type: ignore[attr-defined]
+            a, d = self._edges  # type: ignore[attr-defined]
+            w = np.array([n, e]) - a
+            s = np.clip(np.einsum("ij,ij->i", w, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+            dist = min(dist, float(np.min(np.hypot(*(w - s[:, None] * d).T))))
+        return dist
+
+    def _remember_clearance(self, n: float, e: float) -> None:
+        """(n, e) was found inside horizontally: remember it and how far the nearest boundary is."""
+        self._clear[:] = (n, e, self._boundary_distance(n, e))
+
+    def _surely_inside(self, n: float, e: float, reach: float) -> bool:
+        """True if every point within ``reach`` m of (n, e) is inside horizontally, by the remembered clearance.
+
+        The disc about the remembered position with its clearance as radius holds no boundary, so it is
+        inside the fence wholly: a disc in it is too, and the exact tests (ray casting, distances, the
+        path's crossings) cannot find otherwise while the disc keeps _CLEARANCE_SLACK m off the boundary
+        (their rounding is ~1e-13 m here). False only means: do the exact tests.
+        """
+        memo = self._clear
+        if not memo:
+            return False
+        n0, e0, clearance = memo
+        return math.hypot(n - n0, e - e0) + reach + _CLEARANCE_SLACK < clearance
+
     def _vertical_problem(self, alt: float) -> tuple[BreachKind, str] | None:
         if self.max_ver_dist > 0.0 and alt > self.max_ver_dist:
             return BreachKind.MAX_VER_DIST, f"{alt:.1f} m above home, GF_MAX_VER_DIST {self.max_ver_dist:g} m"
@@ -498,7 +545,17 @@ class LocalFence:
 
     def problem(self, ned_xy, alt: float) -> tuple[BreachKind, str] | None:
         """(kind, reason) of the first limit a position breaks, or None when it is inside."""
-        return self._vertical_problem(float(alt)) or self._horizontal_problem(np.asarray(ned_xy, dtype=float)[:2])
+        vertical = self._vertical_problem(float(alt))
+        if vertical is not None:
+            return vertical
+        xy = np.asarray(ned_xy, dtype=float)[:2]
+        n, e = xy.tolist()
+        if self._surely_inside(n, e, 0.0):
+            return None
+        horizontal = self._horizontal_problem(xy)
+        if horizontal is None:
+            self._remember_clearance(n, e)
+        return horizontal
 
     def contains(self, ned_xy, alt: float) -> bool:
         """Is (north, east) m about home at ``alt`` m above home inside the fence and the GF_MAX_* limits?"""
@@ -536,11 +593,20 @@ class LocalFence:
         """
         pos = np.asarray(pos_ned, dtype=float).reshape(3)
         vel = np.asarray(vel_ned, dtype=float).reshape(3)
+        here = tuple(pos.tolist())
+        vn, ve, vd = vel.tolist()
+        # Far enough from every horizontal boundary that the braking path cannot reach one (the common
+        # case, every control step): only the vertical limit is left to test. The braking distance on
+        # floats (math.hypot) is padded by a relative 1e-9 against its rounding differing from np.hypot's.
+        reach = stopping_distance(math.hypot(vn, ve), max_decel, reaction_time) * (1.0 + 1e-9)
+        if self._surely_inside(here[0], here[1], reach) and self._vertical_problem(-here[2]) is None:
+            if not (self.max_ver_dist > 0.0 and -vd > 1e-6):
+                return None  # what _climb_breach says without a ceiling or a climb
+            return self._climb_breach(here, -pos[2], -vel[2], max_decel, reaction_time, margin, max_decel_vertical)
         alt = -pos[2]
-        here = tuple(float(v) for v in pos)
-        now = self.problem(pos[:2], alt)
         v_xy = float(np.hypot(vel[0], vel[1]))
         d_stop = stopping_distance(v_xy, max_decel, reaction_time)
+        now = self.problem(pos[:2], alt)
         if now is not None:
             return Breach(now[0], now[1], True, 0.0, d_stop, here, here)
         found: list[Breach] = []
@@ -555,18 +621,27 @@ class LocalFence:
                 stop = (*(pos[:2] + unit * stop_at), pos[2])
                 found.append(Breach(kind, reason, False, dist, d_stop, tuple(map(float, boundary)),
                                     tuple(map(float, stop))))
-        climb = -vel[2]
-        if self.max_ver_dist > 0.0 and climb > 1e-6:
-            a_v = max_decel if max_decel_vertical is None else max_decel_vertical
-            h_stop = stopping_distance(climb, a_v, reaction_time)
-            room = self.max_ver_dist - alt
-            if h_stop >= room:
-                # The horizontal track during the climb is ignored here: the vertical limit is a plane.
-                found.append(Breach(BreachKind.MAX_VER_DIST,
-                                    f"climbing to {alt + h_stop:.1f} m above home, GF_MAX_VER_DIST {self.max_ver_dist:g} m",
-                                    False, room, h_stop, (here[0], here[1], -self.max_ver_dist),
-                                    (here[0], here[1], -(alt + min(h_stop, room - margin)))))
+        climbing = self._climb_breach(here, alt, -vel[2], max_decel, reaction_time, margin, max_decel_vertical)
+        if climbing is not None:
+            found.append(climbing)
         return min(found, key=lambda b: b.distance) if found else None
+
+    def _climb_breach(self, here: tuple[float, float, float], alt, climb, max_decel: float, reaction_time: float,
+                      margin: float, max_decel_vertical: float | None) -> Breach | None:  # fmt: skip
+        """The predicted GF_MAX_VER_DIST breach of a vehicle at ``here`` (NED m, ``alt`` m above home)
+        climbing at ``climb`` m/s, or None (``breach_predicted``'s vertical half)."""
+        if not (self.max_ver_dist > 0.0 and climb > 1e-6):
+            return None
+        a_v = max_decel if max_decel_vertical is None else max_decel_vertical
+        h_stop = stopping_distance(climb, a_v, reaction_time)
+        room = self.max_ver_dist - alt
+        if h_stop < room:
+            return None
+        # The horizontal track during the climb is ignored here: the vertical limit is a plane.
+        return Breach(BreachKind.MAX_VER_DIST,
+                      f"climbing to {alt + h_stop:.1f} m above home, GF_MAX_VER_DIST {self.max_ver_dist:g} m",
+                      False, room, h_stop, (here[0], here[1], -self.max_ver_dist),
+                      (here[0], here[1], -(alt + min(h_stop, room - margin))))
 
     def violations(self, positions: Sequence, legs: bool = False) -> list[FenceViolation]:
         """Mission positions the fence forbids (PX4 FeasibilityChecker::checkGeofence), in order.

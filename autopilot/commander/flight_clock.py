@@ -27,14 +27,24 @@ class FlightClock:
 
         An estimate without microseconds (in-process tests) keeps its own time.
         """
-        if est.t_us is not None:
-            self._last_t_us = est.t_us
-            if self._epoch_us is None:
-                self._epoch_us = est.t_us
-            # est._replace(t=...) without its keyword machinery (this runs every control step).
-            est = tuple.__new__(type(est), ((est.t_us - self._epoch_us) * 1e-6, *est[1:]))
-        dt = FIRST_STEP_S if self._t_prev is None else max(est.t - self._t_prev, 1e-6)
-        self._t_prev = est.t
+        t_us = est.t_us
+        if t_us is not None:
+            self._last_t_us = t_us
+            epoch = self._epoch_us
+            if epoch is None:
+                epoch = self._epoch_us = t_us
+            t = (t_us - epoch) * 1e-6
+            # est._replace(t=t) without its keyword machinery (this runs every control step).
+            est = tuple.__new__(type(est), (t, *est[1:]))
+        else:
+            t = est.t
+        t_prev = self._t_prev
+        if t_prev is None:
+            dt = FIRST_STEP_S
+        else:
+            gap = t - t_prev
+            dt = 1e-6 if 1e-6 > gap else gap  # max(gap, 1e-6), NaN included, without the builtin's call
+        self._t_prev = t
         return est, dt
 
     def restart(self) -> float | None:

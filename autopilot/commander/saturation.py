@@ -53,6 +53,11 @@ class AllocationOutcome(Protocol):
     thrust_clipped: bool
 
 
+def _new_state(fields: tuple) -> SaturationState:
+    """SaturationState(*fields) without the NamedTuple constructor's argument handling (made every step)."""
+    return tuple.__new__(SaturationState, fields)
+
+
 def track_saturation(state: SaturationState, t: float, alloc: AllocationOutcome, flying: bool) -> tuple[SaturationState, StatusText | None]:
     """The monitor after the allocation of the step at flight time t, s, and the warning to give, if any.
 
@@ -62,12 +67,12 @@ def track_saturation(state: SaturationState, t: float, alloc: AllocationOutcome,
     last = state.t_last
     if last is None or not 0.0 < t - last <= MAX_GAP_S:
         # The first step after arming, or after a gap: start afresh.
-        return SaturationState(count, 0.0, t, state.told_at), None
+        return _new_state((count, 0.0, t, state.told_at)), None
     thrust_short = alloc.thrust_clipped and alloc.T_requested > alloc.T  # more thrust asked than exists
     counts = alloc.saturated and (flying or thrust_short)
     a = min(1.0, (t - last) / SATURATION_TAU_S)
     level = state.level + a * (float(counts) - state.level)
-    state = SaturationState(count, level, t, state.told_at)
+    state = _new_state((count, level, t, state.told_at))
     if level < SATURATION_SHARE or t - state.told_at < WARNING_INTERVAL_S:
         return state, None
     # ERRATA: the paper's missing "best feasible torques": say which demand was given up.

@@ -44,8 +44,8 @@ class Goto:
         self._r2_lo, self._r2_hi = radius * radius * (1.0 - _BAND), radius * radius * (1.0 + _BAND)
 
     def reference(self, t: float) -> Reference:
-        pos, vel, acc = self.leg.motion(t)
-        return Reference(pos, vel, acc, self.psi)
+        # Reference(pos, vel, acc, psi) without the NamedTuple constructor's keyword handling (every step).
+        return tuple.__new__(Reference, (*self.leg.motion(t), self.psi))
 
     def update(self, est: Estimate) -> bool:
         # Done when np.linalg.norm(xi - target) <= radius. The norm is the square root of a BLAS dot

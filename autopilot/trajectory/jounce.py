@@ -49,9 +49,9 @@ _C_START, _C_AMP, _C_OM, _C_OM2, _C_OM3, _C_J0, _C_A0, _C_V0, _C_P0 = range(9)
 
 
 @njit(cache=True, error_model="numpy")
-def _leg_motion(tc, table, geom, two, three):
+def _leg_motion(t, t0, table, geom, two, three):
     """``JounceProfile.at`` + ``Leg.motion``'s projection in one compiled call, bit for bit the same:
-    ((x, y, z), (vx, vy, vz), (ax, ay, az)) at profile time tc = max(t - t0, 0), s.
+    ((x, y, z), (vx, vy, vz), (ax, ay, az)) at time t, s, of a leg starting at t0, s.
 
     The same operations in the same order as ``_half_sine_integrals`` with math.sin/math.cos. CPython's
     ``tau**2`` and ``tau**3`` call libm pow; Numba would turn a constant exponent into multiplications
@@ -59,6 +59,9 @@ def _leg_motion(tc, table, geom, two, three):
     values (``two``, ``three``) and libm pow is called here too. om**2, om**3 are the table's, from Python.
     ``geom`` is (unit direction, start), m.
     """
+    tc = t - t0
+    if 0.0 > tc:  # max(t - t0, 0.0), as JounceProfile.at clamps (NaN stays NaN)
+        tc = 0.0
     # bisect.bisect_right(starts, tc) - 1, clamped to [0, 7]
     lo, hi = 0, 8
     while lo < hi:
@@ -327,7 +330,7 @@ class Leg:
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         # JounceProfile.at and the projection along the leg, compiled (the same values as in Python).
-        return _leg_motion(max(t - self.t0, 0.0), self.profile._table, self._geom, 2.0, 3.0)  # type: ignore[attr-defined]
+        return _leg_motion(t, self.t0, self.profile._table, self._geom, 2.0, 3.0)  # type: ignore[attr-defined]
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc, jerk, snap), each (N, 3), at the times t (N,), clamped like ``reference``."""

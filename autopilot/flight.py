@@ -36,6 +36,7 @@ from autopilot.events import Event, EventQueue
 from autopilot.mission import Mission
 from autopilot.navigator.mission import MissionState
 from autopilot.navigator.navigator import Navigator
+from autopilot.tasks.goto import Goto
 from quadcore.frames import GeoOrigin, ned_from_model
 from quadcore.model.params import VehicleParams
 
@@ -105,6 +106,9 @@ class FlightController:
         self._pd = IntegratedPD(settings.gains)
         self._control = ControlStep(self._pd, pack_vehicle(settings.vehicle))
         self._ref_pos: tuple | None = None
+        self._ref_leg: tuple | None = None
+        """(leg, t) when the last step tracked a Goto leg at t, s: its reference position is leg.motion(t)'s,
+        worked out only when asked (``setpoint_ned``); otherwise ``_ref_pos`` is the last step's."""
         self._saturation = SaturationState()
 
     # ----------------------------------------------------------------- the control step
@@ -118,9 +122,17 @@ class FlightController:
         if self.navigator.task is None:
             self.commander.ground_idle(est, wall_time)
             return np.full(4, self.settings.idle_speed)
-        ref = self.navigator.reference(est.t)
-        alloc = self._control(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, ref.pos, ref.vel, ref.acc, ref.psi)
-        self._ref_pos = ref.pos
+        task = self.navigator.task
+        if type(task) is Goto:
+            # navigator.reference(t) is the leg's motion at t here: evaluated inside the compiled step.
+            alloc = self._control.on_leg(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t, task.leg, task.psi)
+            self._ref_leg = (task.leg, est.t)
+        else:
+            ref = self.navigator.reference(est.t)
+            alloc = self._control(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, ref.pos, ref.vel, ref.acc,
+                                  ref.psi)  # fmt: skip
+            self._ref_pos = ref.pos
+            self._ref_leg = None
         flying = self.status.landed_state in _FLYING
         self._saturation, warning = track_saturation(self._saturation, est.t, alloc, flying)
         if warning is not None:
@@ -270,6 +282,11 @@ class FlightController:
         offboard = self.navigator.offboard.task
         if self.mode is FlightMode.OFFBOARD and offboard is not None:
             return ned_from_model(offboard.point)
-        if not self.armed or self._ref_pos is None:
+        if not self.armed:
+            return None
+        if self._ref_leg is not None:
+            leg, t = self._ref_leg
+            return ned_from_model(leg.motion(t)[0])
+        if self._ref_pos is None:
             return None
         return ned_from_model(self._ref_pos)

@@ -436,3 +436,26 @@ def test_compiled_control_step_rejects_what_the_pd_and_allocation_reject():
         step(0.004, np.array([math.nan, 0.0, 0.0]), ZERO, ZERO, ZERO, ZERO, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0)
     with pytest.raises(ValueError, match="allocate"):  # a finite command at a non-finite attitude
         step(0.004, ZERO, ZERO, ZERO, np.array([math.inf, 0.0, 0.0]), ZERO, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0)
+
+
+def test_control_step_on_a_leg_is_the_step_on_the_legs_motion_bit_for_bit():
+    # ControlStep.on_leg evaluates Leg.motion inside the compiled call: the same rotor speeds, outcome
+    # and controller state as the step given leg.motion(t), before, during and after the leg.
+    from autopilot.control.control_step import ControlStep
+    from autopilot.control.integrated_pd import pack_vehicle
+    from autopilot.parameters import default_flight_settings
+    from autopilot.trajectory.jounce import Leg
+
+    s = default_flight_settings()
+    on_leg, plain = (ControlStep(IntegratedPD(s.gains), pack_vehicle(s.vehicle)) for _ in range(2))
+    leg = Leg.plan(np.array([0.0, 0.0, 2.0]), np.array([8.0, -3.0, 4.0]), 1.0, 3.0, 2.0)
+    rng = np.random.default_rng(np.random.SeedSequence(4451).spawn(1)[0])
+    times = np.arange(0.5, leg.t_end + 1.0, 0.004).tolist()
+    for t in times:
+        xi, xi_dot, xi_ddot = rng.normal(size=3), rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.3
+        eta, nu = rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.3
+        got = on_leg.on_leg(0.004, xi, xi_dot, xi_ddot, eta, nu, t, leg, 0.3)
+        expected = plain(0.004, xi, xi_dot, xi_ddot, eta, nu, *leg.motion(t), 0.3)
+        assert got.w.tobytes() == expected.w.tobytes() and got[1:] == expected[1:]
+        assert on_leg.pd.state.tobytes() == plain.pd.state.tobytes()
+    assert times[0] < leg.t0 and times[-1] > leg.t_end

@@ -33,6 +33,7 @@ from autopilot.control.integrated_pd import (
     integrated_pd_update,
     nonfinite_d_error,
 )
+from autopilot.trajectory.jounce import Leg, leg_motion
 
 NONFINITE_ALLOCATION = 2
 """Return code of ``_step``: the thrust or a torque is not finite (no allocation made)."""
@@ -82,6 +83,13 @@ def _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, st
     return 0, T_ach, T, clipped or s_yaw < 1.0 or s_rp < 1.0, s_yaw, s_rp, clipped
 
 
+@njit(cache=True, error_model="numpy")
+def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d, gains, veh, state, out, w):
+    """``_step`` tracking a jounce leg's reference at time t, s (``Leg.motion``), evaluated in the same call."""
+    pos, vel, acc = leg_motion(t, t0, table, geom, two, three)
+    return _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w)
+
+
 class ControlStep:
     """The controller (``IntegratedPD``: gains and state) and the vehicle model, as the compiled step reads them."""
 
@@ -100,11 +108,28 @@ class ControlStep:
         """
         check_dt(dt)
         pd = self.pd
-        out = self._out
         w = np.empty(4)
-        code, *rest = _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains, self.vehicle,
-                            pd.state, out, w)  # fmt: skip
+        return self._result(_step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains,
+                                  self.vehicle, pd.state, self._out, w), w)  # fmt: skip
+
+    def on_leg(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, t: float, leg: Leg, psi_d: float) -> StepResult:
+        """``__call__`` with the reference ``leg.motion(t)`` (t in s), computed in the same compiled call:
+        the same result, one crossing into compiled code fewer and no reference tuples in between."""
+        if t >= leg.t_end:  # at rest at its end: Leg.motion's constant reference, no profile to evaluate
+            pos, vel, acc = leg.motion(t)
+            return self(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d)
+        check_dt(dt)
+        pd = self.pd
+        w = np.empty(4)
+        t0, table, geom, two, three = leg.kernel_args
+        return self._result(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d,
+                                         pd.packed_gains, self.vehicle, pd.state, self._out, w), w)  # fmt: skip
+
+    def _result(self, result: tuple, w: np.ndarray) -> StepResult:
+        """The compiled step's (code, T, ...) as a StepResult, or the ValueError its code stands for."""
+        code, *rest = result
         if code:
+            out = self._out
             if code == NONFINITE_D:
                 raise nonfinite_d_error(out)
             tau = out[O_TAU : O_TAU + 3]

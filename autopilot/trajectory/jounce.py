@@ -44,12 +44,12 @@ def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
     return snap, jerk, acc, vel, pos
 
 
-# Columns of ``JounceProfile._table``: one row per piece, for the compiled scalar evaluation.
+# Columns of ``JounceProfile._table``: one row per piece, for the compiled scalar evaluation (``leg_motion``).
 _C_START, _C_AMP, _C_OM, _C_OM2, _C_OM3, _C_J0, _C_A0, _C_V0, _C_P0 = range(9)
 
 
 @njit(cache=True, error_model="numpy")
-def _leg_motion(t, t0, table, geom, two, three):
+def leg_motion(t, t0, table, geom, two, three):
     """``JounceProfile.at`` + ``Leg.motion``'s projection in one compiled call, bit for bit the same:
     ((x, y, z), (vx, vy, vz), (ax, ay, az)) at time t, s, of a leg starting at t0, s.
 
@@ -107,7 +107,7 @@ class JounceProfile:
         starts, amps, oms, states = self._pieces  # type: ignore[attr-defined]
         # The same pieces as plain floats, for the scalar path (at): no NumPy dispatch per control step.
         object.__setattr__(self, "_pieces_py", (starts.tolist(), amps.tolist(), oms.tolist(), states.tolist()))
-        # And as one table for the compiled path (``_leg_motion``); om**2 and om**3 by CPython's pow, as in ``at``.
+        # And as one table for the compiled path (``leg_motion``); om**2 and om**3 by CPython's pow, as in ``at``.
         om_py = oms.tolist()
         table = np.column_stack((starts, amps, oms, [o**2 for o in om_py], [o**3 for o in om_py], states))
         object.__setattr__(self, "_table", np.ascontiguousarray(table))
@@ -287,6 +287,8 @@ class Leg:
         object.__setattr__(self, "_start_py", tuple(start.tolist()))
         object.__setattr__(self, "_end_py", tuple(end.tolist()))
         object.__setattr__(self, "_geom", np.concatenate((self._unit, start)))  # type: ignore[attr-defined]
+        object.__setattr__(self, "kernel_args", (self.t0, self.profile._table, self._geom, 2.0, 3.0))  # type: ignore[attr-defined]
+        """``leg_motion``'s arguments after t: what a compiled caller needs to evaluate ``motion``."""
         object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
 
     @classmethod
@@ -330,7 +332,7 @@ class Leg:
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         # JounceProfile.at and the projection along the leg, compiled (the same values as in Python).
-        return _leg_motion(t, self.t0, self.profile._table, self._geom, 2.0, 3.0)  # type: ignore[attr-defined]
+        return leg_motion(t, *self.kernel_args)  # type: ignore[attr-defined]
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc, jerk, snap), each (N, 3), at the times t (N,), clamped like ``reference``."""

@@ -19,6 +19,7 @@ in a COMMAND_LONG from the autopilot fails a sensor or a motor; it is answered b
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import socket
@@ -489,6 +490,10 @@ class SimServer:
         """Serve until stopped. Returns the exit code: 0 when stopped, 1 when the simulation failed."""
         code = 0
         self._serving = True
+        # What exists now lives as long as the run: out of the collector's way (as in the autopilot), so
+        # that a full collection does not walk numba's and numpy's objects in the middle of a period.
+        gc.collect()
+        gc.freeze()
         try:
             self._loop()
         except StopRequested:

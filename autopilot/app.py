@@ -122,30 +122,18 @@ class AppConfig:
         return default_state_dir(self.instance) if self.state_dir is None else Path(self.state_dir)
 
 
-SAMPLE_EVERY = 17
-"""LoopStats times the sections of every SAMPLE_EVERY-th control step. A prime:
-the sample goes through every phase of the sub-rates (fusions every few steps, 5 Hz GPS, 10 Hz battery,
-the telemetry streams) instead of always landing on the same one."""
-
-
-def _no_clock() -> int:
-    return 0
-
-
 @dataclass
 class LoopStats:
-    """Where the control periods go: each section's time, sampled on every SAMPLE_EVERY-th step.
+    """Where the control periods go: each section's time (perf_counter ns, summed over ``steps``).
 
-    perf_counter, not the thread's CPU clock: that clock is a system call, and on the test VM a
-    system call in every section makes a step ~20 us slower than it is (the caches and TLB it
-    costs). The answer wakes the SITL on this core, which usually preempts this process at once:
-    the answer's section holds the SITL's period, the others are this process's own time. Only a
-    sample of steps is timed; the others cost nothing to count.
+    perf_counter (~0.2 us a call), not the thread's CPU clock: that clock is a system call, and on
+    the test VM a system call in every section makes a step ~20 us slower than it is (the caches
+    and TLB it costs). The answer wakes the SITL on this core, which usually preempts this process
+    at once: the answer's section holds the SITL's period, the others are this process's own time
+    (and whatever else the machine ran meanwhile).
     """
 
     steps: int = 0
-    sampled: int = 0
-    """Steps whose sections were timed."""
     decode_ns: int = 0
     """Reading and decoding the simulator's datagram (sensors, GPS, truth)."""
     estimator_ns: int = 0
@@ -165,10 +153,6 @@ class LoopStats:
     started: float = field(default_factory=time.perf_counter)
     cpu_started: float = field(default_factory=lambda: _cpu_seconds())
 
-    def clock(self):
-        """The section clock for the step about to run: perf_counter_ns if it is sampled, else zeros."""
-        return _no_clock if self.steps % SAMPLE_EVERY else time.perf_counter_ns
-
     def cpu_per_step_us(self) -> float:
         """Process CPU time (user + system) per control step since the start, us."""
         return (_cpu_seconds() - self.cpu_started) / max(self.steps, 1) * 1e6
@@ -176,16 +160,16 @@ class LoopStats:
     def summary(self) -> str:
         """The sections' time per step and the process's own CPU per step (which also holds the waits'
         and sends' system calls, ground-station messages and the wall-clock duties)."""
-        n = max(self.sampled, 1)
+        n = max(self.steps, 1)
         wall = time.perf_counter() - self.started
         us = lambda ns: ns / n / 1000.0  # noqa: E731
         busy = self.decode_ns + self.estimator_ns + self.step_ns + self.telemetry_ns
         return (
-            f"{self.steps} control steps in {wall:.2f} s wall; per step ({self.sampled} sampled steps): "
+            f"{self.steps} control steps in {wall:.2f} s wall; per step: "
             f"decode {us(self.decode_ns):.1f} us, estimator {us(self.estimator_ns):.1f} us, "
             f"flight.step {us(self.step_ns):.1f} us, answer (and the SITL's period) {us(self.answer_ns):.1f} us, telemetry "
             f"{us(self.telemetry_ns):.1f} us (sum without the answer {us(busy):.1f} us), waiting "
-            f"{self.wait_ns / max(self.steps, 1) / 1000.0:.1f} us; "
+            f"{us(self.wait_ns):.1f} us; "
             f"{self.gcs_msgs} ground-station messages, {self.gcs_ns / max(self.gcs_msgs, 1) / 1000.0:.1f} us each; "
             f"process CPU {self.cpu_per_step_us():.1f} us per step"
         )
@@ -471,7 +455,7 @@ class AutopilotApp:
 
     def _on_sim(self) -> None:
         stats = self.stats
-        clock = stats.clock()
+        clock = time.perf_counter_ns
         t0 = clock()
         frame = self.sim.read()
         t1 = clock()
@@ -505,7 +489,6 @@ class AutopilotApp:
         links.release()
         t4 = clock()
         stats.steps += 1
-        stats.sampled += clock is not _no_clock
         stats.estimator_ns += t_est - t1
         stats.step_ns += t2 - t_est
         stats.answer_ns += t3 - t2

@@ -21,22 +21,29 @@ SCENARIO = ROOT / "scenarios" / "gusty_square.toml"
 pytestmark = pytest.mark.e2e
 
 
+def fly_held(procs: VehicleProcesses, params=None) -> np.ndarray:
+    """The square on a started pair held at ARM_AT (``params`` set at the hold): its LOCAL_POSITION_NED
+    track with velocity, a sample every control step (tests/test_reset.py flies it too)."""
+    gcs = procs.gcs
+    gcs.wait_ready(60.0)
+    gcs.wait_ready_to_arm(ARM_AT)
+    gcs.wait_held(ARM_AT)
+    for name, value in (params or {}).items():
+        gcs.set_param(name, value)
+    assert gcs.set_message_interval(32, 250.0)  # LOCAL_POSITION_NED at every control step
+    gcs.upload_mission(MISSION)
+    gcs.start_mission()
+    gcs.release_hold()
+    gcs.wait_mission_complete(timeout_sim=120.0)
+    gcs.wait_landed(timeout_sim=30.0)
+    return gcs.track_with_velocity()
+
+
 def _fly(speedup: float, scenario=None, params=None) -> np.ndarray:
     with VehicleProcesses(speedup=speedup, default_links=False, scenario=scenario, seed=5, hold_at=ARM_AT) as procs:
-        gcs = procs.gcs
-        gcs.wait_ready(60.0)
-        assert gcs.set_param("AHRS_EKF_TYPE", 3) == 3  # the EKF flies (the default)
-        gcs.wait_ready_to_arm(ARM_AT)
-        gcs.wait_held(ARM_AT)
-        for name, value in (params or {}).items():
-            gcs.set_param(name, value)
-        assert gcs.set_message_interval(32, 250.0)  # LOCAL_POSITION_NED at every control step
-        gcs.upload_mission(MISSION)
-        gcs.start_mission()
-        gcs.release_hold()
-        gcs.wait_mission_complete(timeout_sim=120.0)
-        gcs.wait_landed(timeout_sim=30.0)
-        return gcs.track_with_velocity()
+        procs.gcs.wait_ready(60.0)
+        assert procs.gcs.set_param("AHRS_EKF_TYPE", 3) == 3  # the EKF flies (the default)
+        return fly_held(procs, params)
 
 
 @pytest.mark.parametrize(

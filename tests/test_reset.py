@@ -19,11 +19,10 @@ from autopilot.reset import accept
 from quadsim.gcs import CommandError
 from quadsim.launcher import VehicleProcesses
 from sitl.reset import seed_from_params, seed_params
+from tests.test_lockstep import ARM_AT, MISSION, fly_held
 
 ROOT = Path(__file__).resolve().parent.parent
-MISSION = ROOT / "missions" / "square.txt"
 SCENARIO = ROOT / "scenarios" / "gusty_square.toml"
-ARM_AT = 15.0
 GUSTS = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 120.0, "SIM_WIND_TURB": 0.8}
 
 
@@ -65,19 +64,7 @@ def test_reboot_checks_as_px4():
 
 def _fly_on(procs: VehicleProcesses, params=None) -> np.ndarray:
     """The lockstep test's flight on a started pair: the track from the arming step on."""
-    gcs = procs.gcs
-    gcs.wait_ready(60.0)
-    gcs.wait_ready_to_arm(ARM_AT)
-    gcs.wait_held(ARM_AT)
-    for name, value in (params or {}).items():
-        gcs.set_param(name, value)
-    assert gcs.set_message_interval(32, 250.0)  # LOCAL_POSITION_NED at every control step
-    gcs.upload_mission(MISSION)
-    gcs.start_mission()
-    gcs.release_hold()
-    gcs.wait_mission_complete(timeout_sim=120.0)
-    gcs.wait_landed(timeout_sim=30.0)
-    track = gcs.track_with_velocity()
+    track = fly_held(procs, params)
     start = int(np.argmax(track[:, 0] > ARM_AT))
     assert start > 0 and track[start, 0] - ARM_AT < 0.005, "no sample at every step after arming"
     return track[start:]

@@ -30,6 +30,7 @@ from autopilot.commander.modes import FlightMode
 from autopilot.commander.saturation import SaturationState, track_saturation
 from autopilot.commander.status import VehicleStatus
 from autopilot.control.control_step import ControlStep
+from autopilot.leg_step import step_on_leg
 from autopilot.control.integrated_pd import IntegratedPD, IntegratedPDGains, pack_vehicle
 from autopilot.estimation.estimate import Estimate
 from autopilot.events import Event, EventQueue
@@ -125,7 +126,8 @@ class FlightController:
         task = self.navigator.task
         if type(task) is Goto:
             # navigator.reference(t) is the leg's motion at t here: evaluated inside the compiled step.
-            alloc = self._control.on_leg(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t, task.leg, task.psi)
+            alloc = step_on_leg(self._control, dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t, task.leg,
+                                task.psi)  # fmt: skip
             self._ref_leg = (task.leg, est.t)
         else:
             ref = self.navigator.reference(est.t)

@@ -439,9 +439,10 @@ def test_compiled_control_step_rejects_what_the_pd_and_allocation_reject():
 
 
 def test_control_step_on_a_leg_is_the_step_on_the_legs_motion_bit_for_bit():
-    # ControlStep.on_leg evaluates Leg.motion inside the compiled call: the same rotor speeds, outcome
+    # leg_step.step_on_leg evaluates Leg.motion inside the compiled call: the same rotor speeds, outcome
     # and controller state as the step given leg.motion(t), before, during and after the leg.
     from autopilot.control.control_step import ControlStep
+    from autopilot.leg_step import step_on_leg
     from autopilot.control.integrated_pd import pack_vehicle
     from autopilot.parameters import default_flight_settings
     from autopilot.trajectory.jounce import Leg
@@ -454,7 +455,7 @@ def test_control_step_on_a_leg_is_the_step_on_the_legs_motion_bit_for_bit():
     for t in times:
         xi, xi_dot, xi_ddot = rng.normal(size=3), rng.normal(size=3) * 0.3, rng.normal(size=3) * 0.3
         eta, nu = rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.3
-        got = on_leg.on_leg(0.004, xi, xi_dot, xi_ddot, eta, nu, t, leg, 0.3)
+        got = step_on_leg(on_leg, 0.004, xi, xi_dot, xi_ddot, eta, nu, t, leg, 0.3)
         expected = plain(0.004, xi, xi_dot, xi_ddot, eta, nu, *leg.motion(t), 0.3)
         assert got.w.tobytes() == expected.w.tobytes() and got[1:] == expected[1:]
         assert on_leg.pd.state.tobytes() == plain.pd.state.tobytes()

@@ -33,10 +33,9 @@ from autopilot.control.integrated_pd import (
     integrated_pd_update,
     nonfinite_d_error,
 )
-from autopilot.trajectory.jounce import Leg, leg_motion
 
 NONFINITE_ALLOCATION = 2
-"""Return code of ``_step``: the thrust or a torque is not finite (no allocation made)."""
+"""Return code of ``step_kernel``: the thrust or a torque is not finite (no allocation made)."""
 
 
 class StepResult(NamedTuple):
@@ -67,7 +66,7 @@ def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple
 
 
 @njit(cache=True, error_model="numpy")
-def _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w):
+def step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w):
     """Eq. 4 -> integrated PD -> Eq. 24, the rotor speeds into ``w``: (code, T, T_requested, saturated,
     yaw_scale, roll_pitch_scale, thrust_clipped); code 0, NONFINITE_D or NONFINITE_ALLOCATION."""
     dphi, dtheta, dpsi = euler_rates(eta[0], eta[1], nu[0], nu[1], nu[2])  # Eq. 4
@@ -83,13 +82,6 @@ def _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, st
     return 0, T_ach, T, clipped or s_yaw < 1.0 or s_rp < 1.0, s_yaw, s_rp, clipped
 
 
-@njit(cache=True, error_model="numpy")
-def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d, gains, veh, state, out, w):
-    """``_step`` tracking a jounce leg's reference at time t, s (``Leg.motion``), evaluated in the same call."""
-    pos, vel, acc = leg_motion(t, t0, table, geom, two, three)
-    return _step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w)
-
-
 class ControlStep:
     """The controller (``IntegratedPD``: gains and state) and the vehicle model, as the compiled step reads them."""
 
@@ -97,7 +89,8 @@ class ControlStep:
         self.pd = pd
         self.vehicle = vehicle
         """``integrated_pd.pack_vehicle`` of the vehicle model the autopilot believes."""
-        self._out = np.empty(OUT_SIZE)
+        self.out = np.empty(OUT_SIZE)
+        """The compiled step's scratch output (the PD's command, for the error messages)."""
 
     def __call__(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d: float) -> StepResult:
         """One step of dt seconds: the estimate (m, m/s, m/s^2, rad, body rates rad/s) and the reference
@@ -109,27 +102,14 @@ class ControlStep:
         check_dt(dt)
         pd = self.pd
         w = np.empty(4)
-        return self._result(_step(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains,
-                                  self.vehicle, pd.state, self._out, w), w)  # fmt: skip
+        return self.outcome(step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains,
+                                  self.vehicle, pd.state, self.out, w), w)  # fmt: skip
 
-    def on_leg(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, t: float, leg: Leg, psi_d: float) -> StepResult:
-        """``__call__`` with the reference ``leg.motion(t)`` (t in s), computed in the same compiled call:
-        the same result, one crossing into compiled code fewer and no reference tuples in between."""
-        if t >= leg.t_end:  # at rest at its end: Leg.motion's constant reference, no profile to evaluate
-            pos, vel, acc = leg.motion(t)
-            return self(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d)
-        check_dt(dt)
-        pd = self.pd
-        w = np.empty(4)
-        t0, table, geom, two, three = leg.kernel_args
-        return self._result(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d,
-                                         pd.packed_gains, self.vehicle, pd.state, self._out, w), w)  # fmt: skip
-
-    def _result(self, result: tuple, w: np.ndarray) -> StepResult:
+    def outcome(self, result: tuple, w: np.ndarray) -> StepResult:
         """The compiled step's (code, T, ...) as a StepResult, or the ValueError its code stands for."""
         code, *rest = result
         if code:
-            out = self._out
+            out = self.out
             if code == NONFINITE_D:
                 raise nonfinite_d_error(out)
             tau = out[O_TAU : O_TAU + 3]

@@ -424,7 +424,7 @@ def run_one(run: RunSpec) -> RunResult:
             if not run.fresh_vehicle:
                 vehicle, vehicle_s = _POOL.acquire(run.speedup)
             summary = fly_mission(mission, run.speedup, None, flight, scenario, run.seed, run.timeout_s,
-                                  params=dict(run.params), log=None, vehicle=vehicle)
+                                  params=dict(run.params), log=None, vehicle=vehicle, telemetry="evaluated")
         except Exception as exc:  # a run that cannot be set up is a failed run, not a failed campaign
             error = f"{type(exc).__name__}: {exc}"
             # Messages name the worker's copies; the user knows the files by the client's names.

@@ -35,6 +35,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+from pymavlink.dialects.v20 import common as mavlink
 from matplotlib.patches import Circle
 
 from autopilot.mission import (
@@ -53,6 +54,11 @@ from quadsim.launcher import VehicleProcesses, VehicleStartError
 from quadcore.frames import GeoOrigin
 
 DEFAULT_OUT = Path("out/fly")
+EVALUATED_ONLY_OFF = ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "VFR_HUD",
+                      "POSITION_TARGET_LOCAL_NED", "HIGHRES_IMU", "SCALED_PRESSURE", "ESTIMATOR_STATUS",
+                      "BATTERY_STATUS")
+"""The streams ``telemetry="evaluated"`` turns off: the flight's evaluation reads none of them (it reads
+the track, the mission progress, the landed state, the health, home and the texts)."""
 TRACK_RATE_HZ = 25.0
 """LOCAL_POSITION_NED rate asked of the vehicle (simulated time), for a dense track."""
 _NAV_COMMANDS = {CMD_NAV_WAYPOINT, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME, CMD_NAV_RETURN_TO_LAUNCH,
@@ -525,6 +531,7 @@ def fly_mission(
     autopilot: str = "px4",
     arm_at: float = DEFAULT_ARM_AT_S,
     vehicle: VehicleProcesses | None = None,
+    telemetry: str = "full",
 ) -> FlightSummary:
     """Fly the mission file (QGC WPL 110 or QGC .plan) on a new vehicle and return its FlightSummary.
 
@@ -544,7 +551,13 @@ def fly_mission(
     started with this speed-up, ``home``, ``autopilot``, links and ``hold_at=arm_at``) instead of
     a new one: it is ``reset`` to ``seed`` and ``scenario`` first, which flies bit for bit as a
     new pair, and left running afterwards (its logs of this flight are copied to ``logs/``).
+
+    ``telemetry``: "full" keeps the vehicle's streams (the tlog has everything a ground station
+    shows); "evaluated" turns off the streams the evaluation does not read (``EVALUATED_ONLY_OFF``),
+    as campaigns do: on a busy machine every message costs the vehicle and this ground station.
     """
+    if telemetry not in ("full", "evaluated"):
+        raise ValueError(f"telemetry must be 'full' or 'evaluated', got {telemetry!r}")
     say_lock = threading.Lock()  # the ground station's receiver thread reports STATUSTEXTs too
 
     def say(text: str) -> None:
@@ -597,6 +610,9 @@ def fly_mission(
             raise FlyError(f"vehicle {procs.sysid} is not ready: {exc}") from exc
         say(f"vehicle {procs.sysid} (instance {procs.instance}) ready, speed-up {speedup:g}")
         gcs.set_message_interval(32, TRACK_RATE_HZ)  # LOCAL_POSITION_NED; the default rate also works
+        if telemetry == "evaluated":  # as a ground station sets the rates it needs (MAVSDK per plugin)
+            for name in EVALUATED_ONLY_OFF:
+                gcs.set_message_interval(getattr(mavlink, f"MAVLINK_MSG_ID_{name}"), 0.0)
         try:
             for name, value in (params or {}).items():
                 applied.append((name, gcs.set_param(name, value)))

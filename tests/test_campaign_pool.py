@@ -37,9 +37,9 @@ all_waypoints_reached = true
     return p
 
 
-def _rows_from(csv: bytes, t0: float) -> list[str]:
+def _rows_from(csv: bytes, t0: float, t1: float) -> list[str]:
     rows = csv.decode().splitlines()[1:]
-    return [r for r in rows if float(r.split(",")[0]) >= t0]
+    return [r for r in rows if t0 <= float(r.split(",")[0]) <= t1]
 
 
 def test_pooled_runs_equal_runs_on_fresh_processes(tmp_path):
@@ -52,12 +52,13 @@ def test_pooled_runs_equal_runs_on_fresh_processes(tmp_path):
         a = {k: v for k, v in p.summary.to_dict().items() if k not in _WALL}
         b = {k: v for k, v in f.summary.to_dict().items() if k not in _WALL}
         assert a == b, f"run {p.spec.index}"
-        # The flight, from the arming instant (before it the telemetry rate depends on when the
-        # ground station asked for it on the wall clock): every sample, as returned and as written.
-        t0 = p.summary.start_s
-        assert np.array_equal(p.track[p.track[:, 0] >= t0], f.track[f.track[:, 0] >= t0])
+        # The flight, from the arming instant to its end (before it the telemetry rate depends on when
+        # the ground station asked for it on the wall clock, after it on when it stopped listening):
+        # every sample, as returned and as written.
+        t0, t1 = p.summary.start_s, p.summary.end_s
+        assert np.array_equal(*(r.track[(r.track[:, 0] >= t0) & (r.track[:, 0] <= t1)] for r in (p, f)))
         files_p, files_f = dict(p.files), dict(f.files)
-        rows_p, rows_f = (_rows_from(files["track.csv"], t0) for files in (files_p, files_f))
+        rows_p, rows_f = (_rows_from(files["track.csv"], t0, t1) for files in (files_p, files_f))
         assert rows_p == rows_f and len(rows_p) > 40 * 25
         # The run's own lines of the pair's logs: this run's simulator seed, one reboot into it.
         sitl_log = files_p["logs/sitl.log"].decode()

@@ -430,7 +430,10 @@ def write_track_csv(path: Path, track: np.ndarray, active: np.ndarray, err: np.n
 def plot_path(path: Path, planned: np.ndarray, waypoints: Sequence[WaypointResult], track: np.ndarray,
               title: str) -> Path:
     """path.png: planned (dashed) vs flown (solid) path from above (east right, north up) and altitude vs time."""
-    fig = Figure(figsize=(12, 5.5), layout="constrained")
+    # Fixed margins, not a layout engine, and a fixed legend corner, not "best": a campaign draws one
+    # plot a run, and those two searches were most of its 0.5 s.
+    fig = Figure(figsize=(12, 5.5))
+    fig.subplots_adjust(left=0.06, right=0.985, bottom=0.1, top=0.86, wspace=0.2)
     top, alt = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.1, 1]})
     if len(planned):
         top.plot(planned[:, 1], planned[:, 0], "k--", lw=1.0, label="planned")
@@ -447,7 +450,7 @@ def plot_path(path: Path, planned: np.ndarray, waypoints: Sequence[WaypointResul
     top.set_ylabel("north (m)")
     top.set_aspect("equal", adjustable="datalim")
     top.grid(True, alpha=0.3)
-    top.legend(loc="best", fontsize=8)
+    top.legend(loc="upper right", fontsize=8)
     top.set_title("top view")
     if len(track):
         alt.plot(track[:, 0], -track[:, 3], color="tab:blue", lw=1.3, label="flown")

@@ -747,11 +747,13 @@ class GroundStation:
         """
         period = 0.05  # the slowest default stream with a time stamp (ATTITUDE) comes every 50 ms
         self.wait_until(lambda: self._sim_time >= hold_s - period, (timeout_sim or hold_s) + 5.0, "the hold")
-        still_since, last = time.monotonic(), self.sim_time
+        if self._sim_time >= hold_s:  # a message stamped at the hold itself: the clock cannot pass it
+            return hold_s
+        still_since, last = time.monotonic(), self._sim_time
         while time.monotonic() - still_since < 0.3:  # wall clock by design: the sim clock has stopped
             time.sleep(0.05)
-            if self.sim_time != last:
-                still_since, last = time.monotonic(), self.sim_time
+            if self._sim_time != last:
+                still_since, last = time.monotonic(), self._sim_time
         return hold_s
 
     def release_hold(self) -> None:

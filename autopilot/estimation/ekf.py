@@ -983,7 +983,8 @@ class Ekf:
         st[S_T_GPS] = -1e18
         st[S_G] = vehicle_g
         self._nogps = np.zeros(12)
-        self._events: deque[tuple[int, str]] = deque(maxlen=64)
+        self.events: deque[tuple[int, str]] = deque(maxlen=64)
+        """(MAV_SEVERITY, text) not drained yet, oldest first (read it to skip an empty drain)."""
         self._told = 0  # event bits of _ONCE already announced
         self._home: GeoOrigin | None = None
         self._q = np.array([1.0, 0.0, 0.0, 0.0])
@@ -1057,7 +1058,7 @@ class Ekf:
                     self._told |= bit & _ONCE
                     if bit == EV_POS_RESET:
                         text = f"{text[:-1]}, {int(self._st[S_RESETS])} so far)"
-                    self._events.append((severity, text))
+                    self.events.append((severity, text))
         return _new_tuple(Estimate, (t_us * 1e-6, out[0:3], out[3:6], out[6:9], out[9:12], out[12:15], t_us))
 
     # ------------------------------------------------------------------ reports
@@ -1152,6 +1153,6 @@ class Ekf:
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(MAV_SEVERITY, text) of what happened since the last call, oldest first, for STATUSTEXT."""
-        out = list(self._events)
-        self._events.clear()
+        out = list(self.events)
+        self.events.clear()
         return out

@@ -350,7 +350,8 @@ class SensorHealth:
         """Its limits (L_* layout)."""
         self.bits = 0
         """SYS_STATUS health bits of the sensors now healthy."""
-        self._events: list[tuple[int, str]] = []
+        self.events: list[tuple[int, str]] = []
+        """(severity, text) of the changes not drained yet (read it to skip an empty drain)."""
         self._seen = 0
         """Bits that have been healthy at least once: a sensor is announced failed only after it worked."""
         self._no_gps = np.zeros(GPS_SIZE)
@@ -393,10 +394,10 @@ class SensorHealth:
                     text = f"{unit.name} recovered"
                     if unit is GPS:
                         text = f"GPS regained: 3D fix, {self.gps_sats} satellites"
-                    self._events.append((M.MAV_SEVERITY_NOTICE, text))
+                    self.events.append((M.MAV_SEVERITY_NOTICE, text))
                 self._seen |= unit.bit
             elif self._seen & unit.bit:
-                self._events.append((M.MAV_SEVERITY_CRITICAL, f"{unit.name} failed: {self._why(unit)}"))
+                self.events.append((M.MAV_SEVERITY_CRITICAL, f"{unit.name} failed: {self._why(unit)}"))
 
     def failure(self) -> str:
         """The first sensor that is not healthy, as a pre-arm reason ('' when all are)."""
@@ -440,5 +441,5 @@ class SensorHealth:
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(severity, text) of the changes since the last call, for STATUSTEXT."""
-        events, self._events = self._events, []
+        events, self.events = self.events, []
         return events

@@ -167,8 +167,11 @@ class EstimateSource:
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(severity, text) from the sensors' health, the filter and the source, for STATUSTEXT."""
+        health, ekf = self.health, self.ekf
+        if not (self._events or health.events or ekf.events):
+            return []  # the usual step: asked every step, three empty drains cost more than the test
         events, self._events = self._events, []
-        events += self.health.drain_events()
-        events += self.ekf.drain_events()
+        events += health.drain_events()
+        events += ekf.drain_events()
         return events
 

@@ -36,10 +36,10 @@ from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.estimation.estimate import Estimate
+from autopilot.mavlink.actuator_frame import ActuatorFramer
 from quadcore.frames import GeoOrigin, wrap_pi
 from quadcore.model.equations import rotation_matrix
 from quadcore.wire import sim_layout as L
-from quadcore.wire.fastmav import Framer
 from quadcore.wire.ports import SITL_COMPONENT_ID
 from quadcore.wire.simlink import PeriodDecoder, SimFrame, param_name
 
@@ -63,7 +63,6 @@ ADOPTED_FROM_SITL = frozenset({"SIM_SPEEDUP", "SIM_HOLD_T"})
 from the SITL (PARAM_REQUEST_READ) instead of pushed to it, so ``quad-sitl --speedup 0`` is not
 undone by the autopilot's stored value. A PARAM_SET from a ground station is still relayed."""
 
-_HIL_FRAMER = Framer(mavlink.MAVLink_hil_actuator_controls_message)
 _new_tuple = tuple.__new__
 
 
@@ -161,7 +160,8 @@ class SimLink:
         self._last_hello_wall = -math.inf
         self._healthy = False
         self._answered_usec = -1
-        self._last_answer = b""
+        self._framer = ActuatorFramer()
+        self._last_answer: bytes | memoryview = b""
         self._pending: dict[str, tuple[float, float, int]] = {}  # name -> (value, sent at, tries)
         self._superseded: dict[str, set[float]] = {}  # name -> values of PARAM_SETs a newer one replaced
         self._failures: deque[list] = deque()  # [unit, kind, instance, sent at, tries], the head in flight
@@ -283,17 +283,9 @@ class SimLink:
 
     def answer(self, time_usec: int, w: np.ndarray, armed: bool) -> None:
         """HIL_ACTUATOR_CONTROLS for the state stamped ``time_usec``: controls = w / w_max in [0, 1]."""
-        inv = 1.0 / self.w_max
-        c = [0.0] * 16
-        for i in range(4):
-            v = float(w[i]) * inv
-            c[i] = 0.0 if v != v else (0.0 if v < 0.0 else (1.0 if v > 1.0 else v))  # NaN -> rotor off
-        frame = _HIL_FRAMER.frame(
-            self._next_seq(), self.sysid, 1,
-            time_usec, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP, *c, mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0,
-        )  # fmt: skip
+        frame = self._framer.frame(self._next_seq(), self.sysid, 1, time_usec, w, 1.0 / self.w_max, armed)
         self._answered_usec = time_usec
-        self._last_answer = frame
+        self._last_answer = frame  # a view of the framer's buffer: the next answer replaces both
         self.stats.answers += 1
         self._send(frame)
         self._last_answer_wall = self._clock()  # from now on the SITL owes the next state

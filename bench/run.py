@@ -238,7 +238,7 @@ def bench_campaign() -> None:
     """
     from quadsim.campaign import load_campaign, run_campaign
 
-    runs = 4
+    runs = 8
     print(f"## campaign: {runs} runs of the square mission, wind 0-5 m/s, 1 job then 2 jobs (one reset pair per job)")
     walls = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -369,7 +369,9 @@ class Environment:
         self._origin_alt_agl = float(origin_alt_agl)
         self._values: dict[str, float] = {d.name: float(d.default) for d in SIM_PARAMS}
         self._now = 0.0
-        self._changes: list[tuple[str, float]] = []
+        self.param_changes: list[tuple[str, float]] = []
+        """What ``drain_param_changes`` returns next (read only: a caller may test it before draining,
+        which spares the lockstep loop a call per period)."""
         n = rng.standard_normal(5)
         u, v = _DrydenComponent(False, n[0], 0.0), _DrydenComponent(True, n[1], n[2])
         w = _DrydenComponent(True, n[3], n[4])
@@ -448,7 +450,7 @@ class Environment:
     def drain_param_changes(self) -> list[tuple[str, float]]:
         """Parameters the environment changed by itself since the last call (a trigger put back to
         its default when its push, twist or gust ended), for the server to report as PARAM_VALUE."""
-        changes, self._changes = self._changes, []
+        changes, self.param_changes = self.param_changes, []
         return changes
 
     def _schedule_gust(self, v: float) -> float:
@@ -606,7 +608,7 @@ class Environment:
         default = SIM_PARAM_BY_NAME[name].default
         if self._values[name] != default:
             self._values[name] = default
-            self._changes.append((name, default))
+            self.param_changes.append((name, default))
 
     def _gust_wind(self, t0: float, t1: float) -> tuple[float, float, float]:
         if self._gust is None:

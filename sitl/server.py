@@ -51,8 +51,8 @@ from quadcore.wire.simlink import (
     ParamRequestRead,
     ParamSet,
 )
-from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
-from quadcore.model.params import Formulation, ModelOptions, VehicleParams
+from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError, derivative_kernel
+from quadcore.model.params import P_G, Formulation, ModelOptions, VehicleParams
 from sitl.battery import BatteryParams, BatteryState
 from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
@@ -194,13 +194,33 @@ def _imu_over_period(prev, truth, period, g):
 
 
 @njit(cache=True, error_model="numpy")
-def _truth_of_period(x, xdot, form, g, truth, eta, R, prev, period, integrate):
-    """The period's TRUTH vector: _observe, then (integrate) the IMU's view of the period that ended.
+def _truth_of_period(kind, x, w, p, env, flags, scratch, ground, xdot, truth, aux, R, period, integrate, load, off,
+                     batt):  # fmt: skip
+    """The period's TRUTH vector: the model's derivative, _observe, then (integrate) the IMU's view
+    of the period that ended.
 
-    One compiled call per period instead of two. ``integrate`` False (the first period, or the
-    same instant again): the instantaneous values stand, and prev starts from them.
+    One compiled call per period instead of three (derivative, observation, integral): the model's
+    arrays as QuadModel holds them (``derivative_kernel``'s arguments), xdot filled with dx/dt;
+    aux: the model's Euler angles (3, for the ground-truth log) then the IMU's start of period
+    (7, _imu_over_period's prev); g is the plant's p[P_G]. ``integrate`` False (the first period,
+    or the same instant again): the instantaneous values stand, and prev starts from them.
+
+    The battery's load over the period just flown, unless off < 0 (no period flown): batt[0] +=
+    sum_i |load_i|^3 over the rotors not failed off (bit i of off: rotor i + 1 draws nothing),
+    batt[1] += 1 (see SimServer._battery_report). In here rather than in Python: a dozen float
+    operations on numpy scalars were ~1 us a period.
     """
-    _observe(x, xdot, form, g, truth, eta, R)
+    if off >= 0:
+        w0 = 0.0 if off & 1 else abs(load[0])
+        w1 = 0.0 if off & 2 else abs(load[1])
+        w2 = 0.0 if off & 4 else abs(load[2])
+        w3 = 0.0 if off & 8 else abs(load[3])
+        batt[0] += w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3
+        batt[1] += 1.0
+    derivative_kernel(kind, x, w, p, env, flags, scratch, ground, xdot)
+    g = p[P_G]
+    prev = aux[3:10]
+    _observe(x, xdot, kind, g, truth, aux[0:3], R)
     if integrate:
         _imu_over_period(prev, truth, period, g)
     else:
@@ -404,8 +424,9 @@ class SimServer:
         # between (sum w^3 accumulated each period; see _battery_report).
         self._batt_params = BatteryParams.from_sim_params(self.environment.param_values(), self.model.params)
         self._batt_state = BatteryState.full(self._batt_params)
-        self._batt_w3 = 0.0  # sum over the periods since the last report of sum_i |w_i|^3, (rad/s)^3
-        self._batt_periods = 0
+        # Since the last report: the sum over the periods of sum_i |w_i|^3, (rad/s)^3, and the number
+        # of periods (accumulated by _truth_of_period).
+        self._batt_load = np.zeros(2)
         self._batt_every = max(1, config.rate // BATTERY_RATE_HZ)
         self._batt_vec = np.zeros(L.BATT_SIZE)
         self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None
@@ -424,13 +445,13 @@ class SimServer:
         self._substeps = config.substeps
         self._steps_per_second = config.rate
         self._w_max = self.model.params.w_max
-        self._g = self.model.params.g
         self._w_cmd = np.zeros(4)
         self._truth = np.zeros(L.TRUTH_SIZE)  # filled in place every period (the sensors read it, the codec frames it)
-        self._imu_prev = np.zeros(7)  # attitude and velocity at the start of the period (_imu_over_period)
+        self._aux = np.zeros(10)  # _truth_of_period's eta and IMU start of period, one argument
+        self._eta = self._aux[0:3]
+        self._imu_prev = self._aux[3:10]  # attitude and velocity at the start of the period (_imu_over_period)
         self._xdot = np.empty(self.model.x.size)  # the model's derivative, filled in place
         self._imu_prev_us = -1
-        self._eta = np.zeros(3)
         self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
         self._R = np.eye(3)
         self._steps = 0
@@ -516,6 +537,7 @@ class SimServer:
                 self._log.write(Path(self.config.log_path))
             except OSError as exc:
                 self._say(f"cannot write the log {self.config.log_path}: {exc}")
+        self.counters.steps = self.stats.steps = self._steps
         self.counters.malformed = self.decoder.malformed
         st = self.stats
         self.counters.period_us = (st.decode_ns + st.plant_ns + st.sensors_ns + st.send_ns) / max(self._steps, 1) / 1000.0
@@ -616,42 +638,41 @@ class SimServer:
         if self._t_mark:  # called for a datagram just received (not, say, from a test directly)
             stats.decode_ns += t0 - self._t_mark
             self._t_mark = 0
-        if self._steps == 0:
+        steps = self._steps
+        if steps == 0:
             stats.cpu_start_ns = time.process_time_ns()
-        env, model = self.environment, self.model
+        env = self.environment
+        t = self._time_usec / 1e6
         if self._flight_start_us is None and armed:
             self._flight_start_us = self._time_usec
-            env.start_flight(self._time_usec / 1e6)
-        self._environment_step(self._time_usec / 1e6)
-        model.step(w, self._substeps)
-        # The battery's load over this period: the commanded speeds (the rotors follow them at once),
-        # a rotor failed off by INJECT_FAILURE draws nothing.
-        w0, w1, w2, w3 = abs(w[0]), abs(w[1]), abs(w[2]), abs(w[3])
-        if self._motors_off:
-            off = self._motors_off
-            w0, w1, w2, w3 = (0.0 if off & 1 else w0), (0.0 if off & 2 else w1), (0.0 if off & 4 else w2), \
-                (0.0 if off & 8 else w3)
-        self._batt_w3 += w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3
-        self._batt_periods += 1
-        self._steps += 1
-        self.counters.steps = stats.steps = self._steps
-        self._time_usec = self._steps * self._period_us
+            env.start_flight(t)
+        self._environment_step(t)
+        self.model.step(w, self._substeps)
+        # (The counters' and stats' step counts are written on close: no field writes a period.)
+        self._steps = steps = steps + 1
+        self._time_usec = steps * self._period_us
         t1 = clock()
         stats.plant_ns += t1 - t0
-        sensors, gps, battery = self._sample()
+        sensors, gps, battery = self._sample(w)  # and the battery's load over this period: the commanded speeds
         t2 = clock()
         stats.sensors_ns += t2 - t1
         self._frame_state(sensors, gps, battery)
-        changes = env.drain_param_changes()
-        if changes:
-            for name, value in changes:  # a push, twist or gust ended: its trigger is back to default
+        if env.param_changes:
+            for name, value in env.drain_param_changes():  # a push, twist or gust ended: its trigger is back to default
                 self._send_param(name, value)
         if self._speedup > 0.0:
             t3 = clock()
             self._pace()  # not work: left out of the sections
             t2 += clock() - t3
-        self._send_state(heartbeat=self._steps % self._steps_per_second == 0)
-        stats.send_ns += clock() - t2
+        # _send_state, inline (two calls fewer a period).
+        if steps % self._steps_per_second == 0:
+            self._send(self.encoder.heartbeat_origin(self._time_usec, self.config.home))
+        try:
+            self.sock.sendto(self._state_datagram, self._peer)
+        except OSError:  # the autopilot's port is gone; it will come back from somewhere
+            self.counters.send_errors += 1
+        self._last_send_ns = t3 = clock()
+        stats.send_ns += t3 - t2
 
     def _environment_step(self, t: float) -> None:
         """The scenario events due and the environment for the next period, at sim time t.
@@ -681,7 +702,6 @@ class SimServer:
             self._plant_version = env.plant_params_version
             model.params = env.plant_params()
             self._w_max = model.params.w_max
-            self._g = model.params.g
             self._sync_battery_params()  # the rotor drag constant b (SIM_YAWDRAG_SCL) is the plant's
 
     def _apply_scenario(self, t: float) -> None:
@@ -715,13 +735,21 @@ class SimServer:
         """
         self._frame_state(*self._sample())
 
-    def _sample(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """The period's truth (into self._truth) and (HIL_SENSOR, HIL_GPS or None, BATT or None) vectors."""
+    def _sample(self, load: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The period's truth (into self._truth) and (HIL_SENSOR, HIL_GPS or None, BATT or None) vectors.
+
+        load: the rotor speeds (rad/s) of the period just flown, for the battery; None when none was.
+        """
         model = self.model
-        # On the ground derivative() has the ground's reaction in it: the accelerometer reads -g there.
+        # On the ground the derivative has the ground's reaction in it: the accelerometer reads -g there.
         integrate = self._imu_prev_us == self._time_usec - self._period_us  # else the first period (or the same instant again)
-        _truth_of_period(model.x, model.derivative(self._xdot), self._form, self._g, self._truth, self._eta, self._R,
-                         self._imu_prev, self._period_s, integrate)  # fmt: skip
+        if load is None:
+            load, off = self._w_cmd, -1
+        else:
+            off = self._motors_off
+        _truth_of_period(self._form, model.x, model.w, model.p, model.env, model.flags, model.scratch, model.ground,
+                         self._xdot, self._truth, self._aux, self._R, self._period_s, integrate, load, off,
+                         self._batt_load)  # fmt: skip
         self._imu_prev_us = self._time_usec
         sensors, gps = self.sensors.sample(self._time_usec, self._truth)
         battery = self._battery_report() if self._steps % self._batt_every == 0 else None
@@ -744,10 +772,11 @@ class SimServer:
         so the charge and energy drawn are those of the mean power; the current's curvature in the
         power within a 0.1 s window is all that is lost (I = P / E + R P^2 / E^3 + ...).
         """
-        n = self._batt_periods
+        acc = self._batt_load
+        n, w3 = int(acc[1]), float(acc[0])
         dt = n * self._period_s
-        w_eq = (self._batt_w3 / n / 4.0) ** (1.0 / 3.0) if n else 0.0
-        self._batt_w3, self._batt_periods = 0.0, 0
+        w_eq = (w3 / n / 4.0) ** (1.0 / 3.0) if n else 0.0
+        acc[:] = 0.0
         self._batt_state, r = battery_step(self._batt_state, (w_eq, w_eq, w_eq, w_eq), dt, self._batt_params)
         v = self._batt_vec
         v[L.BATT_VOLTAGE] = r.voltage_v

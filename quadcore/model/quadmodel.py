@@ -104,15 +104,26 @@ def _advance(kind, x, rotors, w_in, p, env, flags, dt, n, stages, wrench):
 
 
 @njit(error_model="numpy", cache=True)
-def _derivative(kind, x, w, p, env, flags, wr, wd0, out):
-    """dx/dt of the formulation ``kind`` at x with rotor speeds w (rotor accelerations taken as 0)."""
-    dyn.rotor_wrench(w, wd0, p, env, flags, wr)
+def derivative_kernel(kind, x, w, p, env, flags, scratch, ground, out):
+    """dx/dt of the formulation ``kind`` at x with rotor speeds w (rotor accelerations taken as 0), into out.
+
+    scratch: QuadModel's (2, WRENCH_SIZE) buffer (row 0 the wrench, row 1 zeros: the rotor
+    accelerations). ground: the ground is modelled; on it (z <= 0) its normal force and friction
+    balance a net force that pushes into it. Compiled callers (the SITL's truth kernel) call it
+    directly: no second crossing into compiled code per period.
+    """
+    wr = scratch[0]
+    dyn.rotor_wrench(w, scratch[1, 0:4], p, env, flags, wr)
     if kind == 0:
         dyn.f_quaternion(x, wr, p, env, out)
     elif kind == 1:
         dyn.f_newton_euler(x, wr, p, env, out)
     else:
         dyn.f_euler_lagrange(x, wr, p, env, out)
+    if ground and x[2] <= 0.0 and out[5] <= 0.0:
+        out[3] = 0.0
+        out[4] = 0.0
+        out[5] = 0.0
 
 
 
@@ -193,10 +204,11 @@ class QuadModel:
         self._kind = _KIND[self.options.formulation]
         self._stages = make_stages(self._n)
         self._wrench = np.zeros((3, dyn.WRENCH_SIZE))
-        self._wr_now = np.zeros(dyn.WRENCH_SIZE)
-        self._wd0 = np.zeros(4)
+        self.scratch = np.zeros((2, dyn.WRENCH_SIZE))
+        """derivative_kernel's buffer (the wrench; zero rotor accelerations)."""
         self._rotors = np.zeros((4, 4))  # R_* rows
-        self._ground = self.options.ground
+        self.ground = self.options.ground
+        """ModelOptions.ground (read only; an attribute the SITL's per-period kernel reads)."""
         self.x = np.zeros(self._n)
         self.w = self._rotors[R_W]
         """Rotor speeds, rad/s (a row of the rotor array: advanced in place)."""
@@ -213,7 +225,8 @@ class QuadModel:
     @params.setter
     def params(self, value: VehicleParams) -> None:
         self._params = value
-        self._p = value.pack()
+        self.p = value.pack()
+        """The parameters packed for the kernels (P_* layout, read only: set ``params`` instead)."""
 
     def reset(self, xi=(0.0, 0.0, 0.0), eta=(0.0, 0.0, 0.0), xi_dot=(0.0, 0.0, 0.0), nu=(0.0, 0.0, 0.0), w=None) -> None:
         """Put the vehicle at rest (by default) at xi with attitude eta; rotors at w (default: hover)."""
@@ -239,8 +252,8 @@ class QuadModel:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
         w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
         x = self.x
-        resting = (x[0], x[1], _heading(self._kind, x)) if self._ground and x[2] <= 0.0 else None
-        ok = _advance(self._kind, x, self._rotors, w_in, self._p, self.env, self.flags, self.dt, n, self._stages,
+        resting = (x[0], x[1], _heading(self._kind, x)) if self.ground and x[2] <= 0.0 else None
+        ok = _advance(self._kind, x, self._rotors, w_in, self.p, self.env, self.flags, self.dt, n, self._stages,
                       self._wrench)  # fmt: skip
         self.steps += n
         self.t = self.steps * self.dt
@@ -249,9 +262,9 @@ class QuadModel:
                 f"the state became non-finite at t = {self.t:.4f} s (rotor commands {self.w_cmd.tolist()}, "
                 f"env {self.env.tolist()}); the flight cannot continue"
             )
-        if self._ground and x[2] <= 0.0:  # (checked here too: no method call in flight)
+        if self.ground and x[2] <= 0.0:  # (checked here too: no method call in flight)
             self._ground_contact(resting)
-        if self.options.formulation is not Formulation.QUATERNION:
+        if self._kind != 0:  # not the quaternion formulation
             theta = self.x[dyn.EETA + 1]
             # Near or past +-90 deg W_eta^-1 (Eq. 4) blows up; a finite step may jump across it.
             if abs(theta) > 0.5 * math.pi - 1e-3:
@@ -318,9 +331,7 @@ class QuadModel:
         """dx/dt at the current state and rotor speeds (into ``out``, float64 of the state's size, if given)."""
         if out is None:
             out = np.empty(self._n)
-        _derivative(self._kind, self.x, self.w, self._p, self.env, self.flags, self._wr_now, self._wd0, out)
-        if self.on_ground and out[5] <= 0.0:
-            out[3:6] = 0.0  # the ground's normal force and friction balance the net force
+        derivative_kernel(self._kind, self.x, self.w, self.p, self.env, self.flags, self.scratch, self.ground, out)
         return out
 
     def snapshot(self) -> QuadState:

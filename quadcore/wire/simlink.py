@@ -280,7 +280,6 @@ PRESENT_GPS = 1
 """_frame_period's ``present`` bit: frame HIL_GPS."""
 PRESENT_BATT = 2
 """_frame_period's ``present`` bit: frame BATTERY_STATUS."""
-_TRUTH_SHAPE, _SENSOR_SHAPE, _GPS_SHAPE, _BATT_SHAPE = (L.TRUTH_SIZE,), (L.SENSOR_SIZE,), (L.GPS_SIZE,), (L.BATT_SIZE,)
 
 
 @njit(cache=True, error_model="numpy")
@@ -289,11 +288,17 @@ def _frame_period(out, cell, ids, time_usec, truth, sensors, gps, batt, present,
 
     ids: (next sequence number, system id, component id), the sequence number advanced past the
     frames; present: PRESENT_GPS | PRESENT_BATT, the optional messages to frame. The payloads are
-    staged in out[PERIOD_MAX_LEN:]. (Few arguments: each costs ~60 ns to pass to a compiled function.)
+    staged in out[PERIOD_MAX_LEN:]. -1 for a negative time_usec, -2 for a vector of the wrong
+    size, before anything is written (checked here: in Python the checks cost a fifth of the call). (Few arguments: each costs ~60 ns to pass to a compiled function.)
 
     Floats are rounded to float32 (non-finite ones pass as they are); integers are rounded half up
     and clamped to their field's range; ints of a NaN are 0 (eph/epv/vel/cog: UINT16_MAX, unknown).
     """
+    if time_usec < 0:
+        return -1
+    if (truth.shape[0] != L.TRUTH_SIZE or sensors.shape[0] != L.SENSOR_SIZE or gps.shape[0] != L.GPS_SIZE
+            or batt.shape[0] != L.BATT_SIZE):  # fmt: skip
+        return -2
     seq, sysid, compid = ids[0], ids[1], ids[2]
     p = out[PERIOD_MAX_LEN:]
     ms = (time_usec // 1000) & 0xFFFFFFFF
@@ -449,25 +454,22 @@ class LinkEncoder:
 
         For a sender that sends it (and re-sends it) before the next period: no bytes object a period.
         """
-        if time_usec < 0:
-            raise ValueError(f"time_usec must be >= 0, got {time_usec}")
-        if truth.shape != _TRUTH_SHAPE or sensors.shape != _SENSOR_SHAPE:
-            raise ValueError(f"truth and sensors must have {L.TRUTH_SIZE} and {L.SENSOR_SIZE} values, "
-                             f"got {truth.shape} and {sensors.shape}")  # fmt: skip
         present = 0
         if gps is None:
             gps = self._no_gps
-        elif gps.shape != _GPS_SHAPE:
-            raise ValueError(f"gps must have {L.GPS_SIZE} values, got {gps.shape}")
         else:
             present = PRESENT_GPS
         if battery is None:
             battery = self._no_batt
-        elif battery.shape != _BATT_SHAPE:
-            raise ValueError(f"battery must have {L.BATT_SIZE} values, got {battery.shape}")
         else:
             present |= PRESENT_BATT
         n = _frame_period(self._out, self._cell, self._ids, time_usec, truth, sensors, gps, battery, present, self._geo)
+        if n < 0:
+            if n == -1:
+                raise ValueError(f"time_usec must be >= 0, got {time_usec}")
+            raise ValueError(f"truth, sensors, gps and battery must have {L.TRUTH_SIZE}, {L.SENSOR_SIZE}, "
+                             f"{L.GPS_SIZE} and {L.BATT_SIZE} values, got {truth.shape}, {sensors.shape}, "
+                             f"{gps.shape} and {battery.shape}")  # fmt: skip
         return self._out_view[:n]
 
     def heartbeat_origin(self, time_usec: int, origin: GeoOrigin) -> bytes:

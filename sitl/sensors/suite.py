@@ -172,8 +172,11 @@ def _sample_kernel(truth, k, noise_blk, row, q, st, ring, modes, stuck_valid, ou
     """One period of every sensor: writes the HIL_SENSOR vector into out, advances the states in place.
 
     noise_blk[row]: the period's random numbers (N_* columns); q: the Q_* parameters; st: the S_*
-    states; k: the period's index (the delay line's slot).
+    states; k: the period's index (the delay line's slot). False, and nothing done, if truth is not
+    TRUTH_SIZE long (checked here, not in Python: a shape tuple a period).
     """
+    if truth.shape[0] != TRUTH_SIZE:
+        return False
     noise = noise_blk[row]
     imu_n = noise[N_IMU:N_MAG]
     mag_n = noise[N_MAG:N_BARO]
@@ -209,6 +212,7 @@ def _sample_kernel(truth, k, noise_blk, row, q, st, ring, modes, stuck_valid, ou
     for i in range(3):
         ring[j, i] = truth[TRUTH_POS + i]
         ring[j, 3 + i] = truth[TRUTH_VEL + i]
+    return True
 
 
 class SensorSuite:
@@ -313,10 +317,9 @@ class SensorSuite:
             blk[:, N_BARO:N_GPS] = self._rng_baro.standard_normal((BLOCK, BARO_DRAWS))
             blk[:, N_GPS:N_FAULT] = self._rng_gps.standard_normal((BLOCK, GPS_DRAWS))
             blk[:, N_FAULT:N_SIZE] = self._rng_fault.random((BLOCK, FAULT_DRAWS))
-        if truth.shape != (TRUTH_SIZE,):
-            raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
         out = np.empty(SENSOR_SIZE)  # new each period: the caller may keep it
-        _sample_kernel(truth, k, blk, i, self._q, self._st, self._ring, self._modes, self._stuck_valid, out)
+        if not _sample_kernel(truth, k, blk, i, self._q, self._st, self._ring, self._modes, self._stuck_valid, out):
+            raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
         self._k = k + 1
         if t_us < self._next_gps_us and not self._gps_faulted:
             return out, None  # the common period: no fix due, no GPS fault to start

@@ -451,6 +451,8 @@ class SimServer:
         self._eta = self._aux[0:3]
         self._imu_prev = self._aux[3:10]  # attitude and velocity at the start of the period (_imu_over_period)
         self._xdot = np.empty(self.model.x.size)  # the model's derivative, filled in place
+        self._x_seen: np.ndarray | None = None  # the model's state array that _xi and _xi_dot view
+        self._xi = self._xi_dot = self._xdot
         self._imu_prev_us = -1
         self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
         self._R = np.eye(3)
@@ -692,8 +694,10 @@ class SimServer:
             # snapshot of _apply_scenario the rest of the time.
             if self._scenario_ramps or (due is not None and due - t_flight <= self._period_s):
                 self._apply_scenario(t_flight)
-        x = model.x  # (a new array after a ground contact: take the views each period)
-        env.step(t, self._period_s, x[0:3], x[3:6], self._R, out=model.env)  # filled in place, no new array
+        x = model.x
+        if x is not self._x_seen:  # a new state array (QuadModel.reset): new views of it (else two views a period)
+            self._x_seen, self._xi, self._xi_dot = x, x[0:3], x[3:6]
+        env.step(t, self._period_s, self._xi, self._xi_dot, self._R, model.env)  # filled in place, no new array
         if self._motors_off:
             for i in range(MOTOR_COUNT):
                 if self._motors_off & (1 << i):

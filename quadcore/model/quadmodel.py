@@ -52,6 +52,7 @@ class QuadState:
     """Rotor speeds, rad/s."""
 
 
+_F64 = np.dtype(np.float64)  # (== np.float64 converts the type to a dtype on every call)
 _KIND = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
 R_W, R_CMD, R_BUF, R_DBUF = 0, 1, 2, 3
 """Rows of QuadModel's rotor array: speeds w, commands w_cmd (rad/s), and the motor response's
@@ -65,12 +66,17 @@ _RK4_EULER_LAGRANGE = make_rk4(dyn.f_euler_lagrange, dyn.EULER_STATE_SIZE)
 # with the closures it calls, so a new process loads it in well under a second instead of
 # compiling for seconds (closures alone are never cache hits).
 @njit(error_model="numpy", cache=True)
-def _advance(kind, x, rotors, w_in, p, env, flags, dt, n, stages, wrench):
+def _advance(kind, x, rotors, w_in, p, env, flags, dt, n, stages, wrench, ground):
     """n RK4 steps with rotor commands w_in held (motor lag solved exactly); False if x became non-finite.
 
     rotors: the R_* rows; w_cmd receives w_in clipped to [0, w_max] (a NaN stays NaN, and so makes
-    the state non-finite).
+    the state non-finite). ground (ModelOptions.ground): below z = 0 after the steps the ground
+    pushes back: the vehicle is put on it, level, at rest (_settle); if it was already on the ground
+    before them, static friction holds it where it was (wind or a push on a parked vehicle does not
+    slide it along). Here, not in Python: a parked vehicle comes here every physics call.
     """
+    resting = ground and x[2] <= 0.0
+    px, py, psi = (x[0], x[1], _heading(kind, x)) if resting else (0.0, 0.0, 0.0)
     # Rows of 2-D buffers: Numba checks one array argument much faster than a tuple of arrays
     # (and each argument costs ~60 ns to pass).
     k1, k2, k3, k4, xs = stages[0], stages[1], stages[2], stages[3], stages[4]
@@ -100,6 +106,10 @@ def _advance(kind, x, rotors, w_in, p, env, flags, dt, n, stages, wrench):
     finite = True
     for i in range(x.shape[0]):
         finite = finite and math.isfinite(x[i])
+    if finite and ground and x[2] <= 0.0:
+        if not resting:
+            px, py, psi = x[0], x[1], _heading(kind, x)
+        _settle(kind, x, px, py, psi)
     return finite
 
 
@@ -250,11 +260,9 @@ class QuadModel:
 
     def step(self, w_cmd, n: int = 1) -> None:
         """Advance n physics steps of dt with the rotor-speed commands w_cmd (rad/s) held."""
-        w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == np.float64 else np.asarray(w_cmd, dtype=float)
-        x = self.x
-        resting = (x[0], x[1], _heading(self._kind, x)) if self.ground and x[2] <= 0.0 else None
-        ok = _advance(self._kind, x, self._rotors, w_in, self.p, self.env, self.flags, self.dt, n, self._stages,
-                      self._wrench)  # fmt: skip
+        w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == _F64 else np.asarray(w_cmd, dtype=float)
+        ok = _advance(self._kind, self.x, self._rotors, w_in, self.p, self.env, self.flags, self.dt, n, self._stages,
+                      self._wrench, self.ground)  # fmt: skip
         self.steps += n
         self.t = self.steps * self.dt
         if not ok:
@@ -262,8 +270,6 @@ class QuadModel:
                 f"the state became non-finite at t = {self.t:.4f} s (rotor commands {self.w_cmd.tolist()}, "
                 f"env {self.env.tolist()}); the flight cannot continue"
             )
-        if self.ground and x[2] <= 0.0:  # (checked here too: no method call in flight)
-            self._ground_contact(resting)
         if self._kind != 0:  # not the quaternion formulation
             theta = self.x[dyn.EETA + 1]
             # Near or past +-90 deg W_eta^-1 (Eq. 4) blows up; a finite step may jump across it.
@@ -277,20 +283,6 @@ class QuadModel:
     def on_ground(self) -> bool:
         """True while the ground carries the vehicle (ModelOptions.ground)."""
         return self.options.ground and self.x[2] <= 0.0
-
-    def _ground_contact(self, resting: tuple | None) -> None:
-        """Below z = 0 the ground pushes back: put the vehicle on it, level, at rest.
-
-        ``resting``: (x, y, psi) if it was already on the ground before the step; static friction
-        then holds it where it was (wind or a push on a parked vehicle does not slide it along).
-        """
-        x = self.x
-        if x[2] > 0.0:
-            return
-        px, py, psi = resting if resting is not None else (x[0], x[1], _heading(self._kind, x))
-        # In place and compiled (what reset(xi=(px, py, 0), eta=(0, 0, psi)) does to x; rotor speeds,
-        # commands and time carry on): a parked vehicle comes here every physics call.
-        _settle(self._kind, x, px, py, psi)
 
     # The paper's quantities, whatever the internal representation.
 

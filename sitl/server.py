@@ -338,9 +338,9 @@ class PeriodStats:
     decode_ns: int = 0
     """Decoding the datagram and dispatching its messages, up to the period's work."""
     plant_ns: int = 0
-    """Scenario, environment, the model's RK4 steps and the battery's load."""
+    """Scenario, environment and the model's RK4 steps."""
     sensors_ns: int = 0
-    """The period's truth (observation, the IMU's integral), the sensors and the battery report."""
+    """The period's truth (observation, the IMU's integral, the battery's load), sensors and battery report."""
     send_ns: int = 0
     """Framing the period's datagram and sending it (and a heartbeat when due)."""
     cpu_start_ns: int = 0

@@ -288,8 +288,9 @@ def _frame_period(out, cell, ids, time_usec, truth, sensors, gps, batt, present,
 
     ids: (next sequence number, system id, component id), the sequence number advanced past the
     frames; present: PRESENT_GPS | PRESENT_BATT, the optional messages to frame. The payloads are
-    staged in out[PERIOD_MAX_LEN:]. -1 for a negative time_usec, -2 for a vector of the wrong
-    size, before anything is written (checked here: in Python the checks cost a fifth of the call). (Few arguments: each costs ~60 ns to pass to a compiled function.)
+    staged in out[PERIOD_MAX_LEN:]. (Few arguments: each costs ~60 ns to pass to a compiled function.)
+    Returns -1 for a negative time_usec, -2 for a vector of the wrong size, before anything is
+    written (checked here: in Python the checks cost a fifth of the call).
 
     Floats are rounded to float32 (non-finite ones pass as they are); integers are rounded half up
     and clamped to their field's range; ints of a NaN are 0 (eph/epv/vel/cog: UINT16_MAX, unknown).

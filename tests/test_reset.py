@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -88,12 +89,13 @@ def _assert_wiped(procs: VehicleProcesses) -> None:
     """Default parameters, no mission, and nothing stored in the state folder, as a fresh start."""
     gcs = procs.gcs
     gcs.wait_ready(60.0)
-    # At most what every start stores: the speed-up the launcher sets (VehicleProcesses._come_up), which
-    # the autopilot may not have written yet when the ground station is back.
-    assert sorted(p.name for p in procs.state_dir.iterdir()) in ([], ["params.json"])
-    params = procs.state_dir / "params.json"
-    if params.exists():
-        assert json.loads(params.read_text())["values"] == {"SIM_SPEEDUP": 0.0}
+    # Only what every start stores: the speed-up the launcher sets (VehicleProcesses._come_up). The
+    # autopilot writes it (through a temporary file) after answering the PARAM_SET: give it a moment.
+    end = time.monotonic() + 5.0
+    while sorted(p.name for p in procs.state_dir.iterdir()) != ["params.json"] and time.monotonic() < end:
+        time.sleep(0.02)
+    assert sorted(p.name for p in procs.state_dir.iterdir()) == ["params.json"]
+    assert json.loads((procs.state_dir / "params.json").read_text())["values"] == {"SIM_SPEEDUP": 0.0}
     assert gcs.get_param("SIM_WIND_SPD") == 0.0 and gcs.get_param("MPC_XY_CRUISE") == 3.0
     assert gcs.download_items() == ()
     assert gcs.sim_time() <= ARM_AT  # a new run, from t = 0 (the one before ended past 60 s)

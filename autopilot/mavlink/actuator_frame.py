@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as mavlink
 
-from quadcore.wire.fastmav import MAGIC_V2, x25_accumulate
+from quadcore.wire.fastmav import frame_in_place
 
 _MSG = mavlink.MAVLink_hil_actuator_controls_message
 _HEADER_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
@@ -44,29 +44,7 @@ def _frame(buf, words, controls, seq, sysid, compid, time_usec, w, inv_w_max, mo
         controls[i] = 0.0 if v != v else (0.0 if v < 0.0 else (1.0 if v > 1.0 else v))
     controls[4:] = 0.0
     buf[_MODE] = mode
-    # MAVLink 2 truncates the payload's trailing zero bytes (at least one byte stays).
-    n = _PAYLOAD_LEN
-    while n > 1 and buf[_PAYLOAD + n - 1] == 0:
-        n -= 1
-    buf[_START] = MAGIC_V2
-    buf[_START + 1] = n
-    buf[_START + 2] = 0  # incompat flags: unsigned
-    buf[_START + 3] = 0  # compat flags
-    buf[_START + 4] = seq
-    buf[_START + 5] = sysid
-    buf[_START + 6] = compid
-    buf[_START + 7] = _MSG_ID & 0xFF
-    buf[_START + 8] = (_MSG_ID >> 8) & 0xFF
-    buf[_START + 9] = _MSG_ID >> 16
-    # The CRC covers everything after the magic byte, then the message's CRC extra.
-    crc = 0xFFFF
-    end = _PAYLOAD + n
-    for k in range(_START + 1, end):
-        crc = x25_accumulate(crc, buf[k])
-    crc = x25_accumulate(crc, _CRC_EXTRA)
-    buf[end] = crc & 0xFF
-    buf[end + 1] = crc >> 8
-    return _HEADER_LEN + n + 2
+    return frame_in_place(buf, _START, _PAYLOAD_LEN, seq, sysid, compid, _MSG_ID, _CRC_EXTRA) - _START
 
 
 class ActuatorFramer:

@@ -35,6 +35,33 @@ def x25_accumulate(crc, b):
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
+@njit(cache=True, error_model="numpy")
+def frame_in_place(out, at, size, seq, sysid, compid, msgid, crc_extra):
+    """Frame the payload already at out[at + 10 : at + 10 + size] as an unsigned MAVLink 2 message starting
+    at out[at] (header, trailing-zero truncation, CRC); returns the frame's end offset. For compiled framers."""
+    n = size
+    while n > 1 and out[at + 10 + n - 1] == 0:  # MAVLink 2 drops trailing zeros, keeping at least one byte
+        n -= 1
+    out[at] = MAGIC_V2
+    out[at + 1] = n
+    out[at + 2] = 0  # incompat flags: unsigned
+    out[at + 3] = 0  # compat flags
+    out[at + 4] = seq
+    out[at + 5] = sysid
+    out[at + 6] = compid
+    out[at + 7] = msgid & 0xFF
+    out[at + 8] = (msgid >> 8) & 0xFF
+    out[at + 9] = msgid >> 16
+    end = at + 10 + n
+    crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
+    for i in range(at + 1, end):
+        crc = x25_accumulate(crc, out[i])
+    crc = x25_accumulate(crc, crc_extra)
+    out[end] = crc & 0xFF
+    out[end + 1] = crc >> 8
+    return end + 2
+
+
 def crc16(data, initial: int = 0xFFFF) -> int:
     """MAVLink's CRC-16/MCRF4XX of ``data`` (any bytes-like object), continuing from ``initial``."""
     if mavlink.mcrf4xx is not None:
@@ -136,4 +163,4 @@ def unpack_payload(data, start: int, length: int, unpacker: struct.Struct) -> tu
     return unpacker.unpack(bytes(data[start : start + length]) + bytes(size - length))
 
 
-__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_ok", "pack", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]
+__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_in_place", "frame_ok", "pack", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]

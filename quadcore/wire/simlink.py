@@ -53,7 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from quadcore.frames import DEFAULT_HOME, GeoOrigin
 from quadcore.wire import sim_layout as L
-from quadcore.wire.fastmav import Framer, x25_accumulate
+from quadcore.wire.fastmav import Framer, frame_in_place, x25_accumulate
 from quadcore.wire.ports import SITL_BASE_PORT, SITL_COMPONENT_ID  # noqa: F401 - re-exported for the two ends
 
 PARAM_ID_LEN = 16
@@ -213,28 +213,8 @@ def _to_int(x, lo, hi, nan_value):
 @njit(cache=True, error_model="numpy")
 def _put_frame(out, at, payload, size, seq, sysid, compid, msgid, crc_extra):
     """payload[:size] framed as an unsigned MAVLink 2 message at out[at:]; returns the end offset."""
-    n = size
-    while n > 1 and payload[n - 1] == 0:  # MAVLink 2 drops trailing zeros, keeping at least one byte
-        n -= 1
-    out[at] = 0xFD
-    out[at + 1] = n
-    out[at + 2] = 0  # incompat flags: unsigned
-    out[at + 3] = 0
-    out[at + 4] = seq
-    out[at + 5] = sysid
-    out[at + 6] = compid
-    out[at + 7] = msgid & 0xFF
-    out[at + 8] = (msgid >> 8) & 0xFF
-    out[at + 9] = msgid >> 16
-    end = at + 10 + n
-    out[at + 10 : end] = payload[:n]
-    crc = 0xFFFF  # over everything after the magic byte, then the message's CRC extra
-    for i in range(at + 1, end):
-        crc = x25_accumulate(crc, out[i])
-    crc = x25_accumulate(crc, crc_extra)
-    out[end] = crc & 0xFF
-    out[end + 1] = crc >> 8
-    return end + 2
+    out[at + 10 : at + 10 + size] = payload[:size]
+    return frame_in_place(out, at, size, seq, sysid, compid, msgid, crc_extra)
 
 
 # ---------------------------------------------------------------- geodesy (truth lat/lon/alt)

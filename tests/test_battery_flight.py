@@ -14,6 +14,7 @@ refused at emergency and at critical (DENIED, with the reason), and allowed agai
 from __future__ import annotations
 
 import queue
+import re
 import socket
 
 import numpy as np
@@ -301,8 +302,10 @@ def test_battery_failsafe_flight_return_then_land_and_arming_refused(tmp_path):
         gcs.run_for(0.5)
         text = _arm_refused(gcs)
         print(text)
-        assert text in ("Arming denied: battery critical: 31% left (below 40%)",
-                        "Arming denied: battery critical: 32% left (below 40%)"), text
+        # 32 % when set; the avionics go on drawing while the ground station waits for the refusal
+        # (simulated time that depends on how quickly the wall clock lets it ask), so a little less.
+        left = re.fullmatch(r"Arming denied: battery critical: (\d+)% left \(below 40%\)", text)
+        assert left is not None and 28 <= int(left.group(1)) <= 32, text
         gcs.set_param("SIM_BATT_CAP_AH", 3.0)
         gcs.run_for(0.5)
         assert any(x.startswith("Battery ok: 9") for _, _, x in gcs.statustexts)

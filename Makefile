@@ -35,7 +35,10 @@ demo: setup
 warmup: setup
 	$(PY) -m quadsim warmup
 
+# The kernels are compiled once, first: on a fresh clone two test workers starting vehicles at once
+# would otherwise both compile them, and the first flights' time-outs would run out meanwhile.
 test: setup-test
+	$(PY) -m quadsim warmup
 	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: setup-test

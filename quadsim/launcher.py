@@ -196,6 +196,35 @@ def _held_core(path: Path) -> int | None:
         return None
 
 
+_HELD: dict[int, _InstanceLock] = {}
+"""Instances ``reserve_instance`` holds for this process."""
+
+
+def reserve_instance(instance: int) -> bool:
+    """Reserve ``instance`` until this process exits, as the launcher reserves the instances it starts.
+
+    For tests and tools that start a simulator or an autopilot by hand on an instance they chose by
+    probing its ports: a launcher in another process then passes over it, instead of probing the same
+    free ports a moment before that process binds them. True if reserved (or already held here).
+    """
+    _check_instance(instance)
+    if instance in _HELD:
+        return True
+    lock = _InstanceLock(instance)
+    if not lock.acquire():
+        return False
+    if not _HELD:
+        atexit.register(_release_held)
+    _HELD[instance] = lock
+    return True
+
+
+def _release_held() -> None:
+    for lock in _HELD.values():
+        lock.release()  # deletes the lock file (an unreleased one would only be taken over later)
+    _HELD.clear()
+
+
 def _reserve(instance: int | None) -> _InstanceLock:
     if instance is not None:
         _check_instance(instance)

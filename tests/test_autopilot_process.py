@@ -58,6 +58,7 @@ from sitl.battery import step as battery_step
 from tests.test_simlink_codec import FakeSitl, rest_period
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402 - the dialect the vehicle speaks
+from quadsim.launcher import reserve_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -463,7 +464,7 @@ def _pick_instance() -> tuple[int, int]:
     start = 60 + (os.getpid() * 7) % 150
     for i in range(190):
         k = 60 + (start - 60 + i) % 190
-        if k not in _used and _port_free(4560 + k) and _port_free(26000 + k):
+        if k not in _used and _port_free(4560 + k) and _port_free(26000 + k) and reserve_instance(k):
             _used.add(k)
             return k, 26000 + k
     pytest.skip("no free instance for the process test")

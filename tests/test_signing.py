@@ -44,6 +44,7 @@ from autopilot.mavlink.signing import (
 )
 from autopilot.storage import StateDir
 from tests.test_clients import MavProxy
+from quadsim.launcher import reserve_instance
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -341,7 +342,7 @@ def _pick_instance() -> int:
     start = (os.getpid() * 11) % 55
     for i in range(55):
         k = 200 + (start + i) % 55
-        if k not in _used and _port_free(4560 + k) and _port_free(14540 + k):
+        if k not in _used and _port_free(4560 + k) and _port_free(14540 + k) and reserve_instance(k):
             _used.add(k)
             return k
     pytest.skip("no free instance for the signing process test")

@@ -30,6 +30,7 @@ from quadcore.wire.simlink import ActuatorControls, LinkDecoder, ParamRequestLis
 from quadcore.model.quadmodel import QuadModel
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.server import ServerConfig, SimServer, _observe, motor_failure
+from quadsim.launcher import reserve_instance
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -57,7 +58,7 @@ def free_instance(k: int) -> int:
     start = (os.getpid() * 7 + k * 11) % _N_INSTANCES
     for i in range(_N_INSTANCES):
         inst = _FIRST_INSTANCE + (start + 13 * i) % _N_INSTANCES
-        if _port_free(inst):
+        if _port_free(inst) and reserve_instance(inst):
             return inst
     raise RuntimeError("no free simulator port in 4710..4814")
 

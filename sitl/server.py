@@ -581,11 +581,6 @@ class SimServer:
                 self._send_state(heartbeat=True)
                 self._restart_pacing()  # the autopilot was away: no catching up afterwards
 
-    def _handle(self, data: bytes, addr: tuple[str, int], t_recv: int = 0) -> None:
-        """One datagram from addr (received at perf_counter_ns t_recv, for the decode section)."""
-        ignored = self.decoder.ignored
-        self._dispatch(self.decoder.decode(data), addr, t_recv, ignored)
-
     def _dispatch(self, msgs: list, addr: tuple[str, int], t_recv: int, ignored: int) -> None:
         """The decoded messages of one datagram from addr; ``ignored``: the decoder's count before it."""
         self._t_mark = t_recv

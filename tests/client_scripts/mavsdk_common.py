@@ -1,4 +1,4 @@
-"""What the MAVSDK client scripts share: their progress lines for the test, and a polling wait.
+"""What the MAVSDK client scripts share: their progress lines for the test, a polling wait, and the run.
 
 The scripts run as ``python tests/client_scripts/NAME.py``, so this folder is on their path.
 """
@@ -8,6 +8,8 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
 _T0 = time.monotonic()
 
@@ -34,3 +36,18 @@ async def poll(step: str, probe, timeout: float, period: float = 0.1):
             return last
         await asyncio.sleep(period)
     raise StepFailed(step, f"not within {timeout:g} s (last value {last!r})")
+
+
+async def run_as_ground_station(body) -> int:
+    """Await ``body(mavsdk)`` on a MAVSDK that is a ground station: exit code 0, or 1 after an "error" line."""
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        try:
+            await body(mavsdk)
+        except StepFailed as exc:
+            emit("error", step=exc.step, reason=exc.reason)
+            return 1
+        except Exception as exc:  # a MAVSDK error (ActionError, ParamError, ...) names its result
+            emit("error", step=type(exc).__name__, reason=str(exc))
+            return 1
+    return 0

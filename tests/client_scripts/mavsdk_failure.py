@@ -24,11 +24,11 @@ import asyncio
 import sys
 import time
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio import Mavsdk
 from mavsdk.asyncio.plugins.failure import FailureAsync, FailureError, FailureType, FailureUnit
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-from mavsdk_common import StepFailed, emit, poll
+from mavsdk_common import StepFailed, emit, poll, run_as_ground_station
 
 
 async def inject(failure: FailureAsync, unit: FailureUnit, kind: FailureType, instance: int) -> str:
@@ -111,17 +111,7 @@ async def run(args: argparse.Namespace, mavsdk: Mavsdk) -> None:
 
 
 async def main_async(args: argparse.Namespace) -> int:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
-        try:
-            await run(args, mavsdk)
-        except StepFailed as exc:
-            emit("error", step=exc.step, reason=exc.reason)
-            return 1
-        except Exception as exc:  # a MAVSDK error (ParamError, ...) names its result
-            emit("error", step=type(exc).__name__, reason=str(exc))
-            return 1
-    return 0
+    return await run_as_ground_station(lambda mavsdk: run(args, mavsdk))
 
 
 def main() -> int:

@@ -22,13 +22,13 @@ import math
 import sys
 import time
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio import Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-from mavsdk_common import StepFailed, emit, poll
+from mavsdk_common import StepFailed, emit, poll, run_as_ground_station
 
 EARTH_M_PER_DEG = 111_319.49
 """Metres per degree of latitude (WGS-84 equatorial radius * pi / 180); plenty for a 10 m square."""
@@ -162,18 +162,11 @@ async def fly(args: argparse.Namespace, mavsdk: Mavsdk) -> None:
 
 
 async def main_async(args: argparse.Namespace) -> int:
-    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(config) as mavsdk:
+    async def announce_and_fly(mavsdk: Mavsdk) -> None:
         emit("mavsdk", version=await mavsdk.version())
-        try:
-            await fly(args, mavsdk)
-        except StepFailed as exc:
-            emit("error", step=exc.step, reason=exc.reason)
-            return 1
-        except Exception as exc:  # a MAVSDK error (ActionError, MissionError, ...) names its result
-            emit("error", step=type(exc).__name__, reason=str(exc))
-            return 1
-    return 0
+        await fly(args, mavsdk)
+
+    return await run_as_ground_station(announce_and_fly)
 
 
 def main() -> int:

@@ -550,6 +550,20 @@ class Environment:
         ``out``: a float64 array of ENV_SIZE to fill and return (the model's own ``env``, say)
         instead of a new one.
         """
+        row = self.begin_step(t, dt)
+        env = np.empty(ENV_SIZE) if out is None else out
+        # Turbulence: advanced even when SIM_WIND_TURB = 0, so that turbulence switched on later
+        # continues the seed's sample path (random: the draws start with the flight).
+        _env_step(self._turb, self._noise_blk, max(row, 0), row >= 0, xi, xi_dot, dt, self._k, env, self._parts)
+        return env
+
+    def begin_step(self, t: float, dt: float) -> int:
+        """``step`` up to its compiled kernel: the step's row of random numbers (-1: none, the
+        random disturbances have not started) and the kernel's inputs (``kernel_arrays``) for [t, t + dt).
+
+        For a caller that runs ``_env_step`` inside its own compiled period (``sitl.period``) with
+        ``kernel_arrays``; exactly one such kernel call must follow, before the next parameter change.
+        """
         if not (math.isfinite(t) and math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"step needs finite t and dt > 0, got t={t!r}, dt={dt!r}")
         t1 = t + dt
@@ -567,13 +581,16 @@ class Environment:
                 self._force_next = t0 + (math.floor((t - t0) / tc + 1e-9) + 1.0) * tc  # on a grid from the flight's start
         if self._timed:
             self._timed_events(t, t1)
-        env = np.empty(ENV_SIZE) if out is None else out
-        # Turbulence: advanced even when SIM_WIND_TURB = 0, so that turbulence switched on later
-        # continues the seed's sample path (random: the draws start with the flight).
-        _env_step(self._turb, self._noise_blk, row, random, xi, xi_dot, dt, self._k, env, self._parts)
+        # Nothing below reads them before the next step: set now, so that the kernel needs no second call.
         self._last_t = t
         self._now = t1
-        return env
+        return row if random else -1
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Dryden states, random block, K_* inputs, C_* parts): ``_env_step``'s arrays, fixed for the
+        environment's life (filled and advanced in place)."""
+        return self._turb, self._noise_blk, self._k, self._parts
 
     def _timed_events(self, t: float, t1: float) -> None:
         """The means over [t, t1) of the gust, push and twist into the kernel's inputs (zero when none runs).

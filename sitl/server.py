@@ -38,8 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from quadcore.model import dynamics as dyn
 from quadcore.wire import sim_layout as L
 from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
-from quadcore.model.equations import euler_from_rotation, rotation_matrix, w_eta
-from quadcore.frames import DEFAULT_HOME, GeoOrigin, rotation_from_quaternion
+from quadcore.frames import DEFAULT_HOME, GeoOrigin
 from quadcore.wire.simlink import (
     SITL_BASE_PORT,
     SITL_COMPONENT_ID,
@@ -51,12 +50,16 @@ from quadcore.wire.simlink import (
     ParamRequestRead,
     ParamSet,
 )
-from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError, derivative_kernel
-from quadcore.model.params import P_G, Formulation, ModelOptions, VehicleParams
+from quadcore.model.quadmodel import NonFiniteStateError, QuadModel, SingularAttitudeError
+from quadcore.model.params import Formulation, ModelOptions, VehicleParams
 from sitl.battery import BatteryParams, BatteryState
 from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 from sitl.sensors.suite import SensorParams, SensorSuite
+from sitl import period as K
+from sitl.period import NOT_FINITE, run_period
+from sitl.truth import observe as _observe  # noqa: F401 - tests check the observation through the server
+from sitl.truth import truth_of_period
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 """HIL_ACTUATOR_CONTROLS.mode bit of an armed vehicle: the environment clock starts on the first one."""
@@ -73,159 +76,6 @@ BATTERY_RATE_HZ = 10
 
 _FORMULATION_CODE = {Formulation.QUATERNION: 0, Formulation.NEWTON_EULER: 1, Formulation.EULER_LAGRANGE: 2}
 MOTOR_COUNT = 4
-
-
-@njit(cache=True, error_model="numpy")
-def _wrap_pi(a):
-    """Angle wrapped to (-pi, pi] (as quadcore.frames.wrap_pi)."""
-    a = np.fmod(a + math.pi, 2.0 * math.pi)  # numba has no math.fmod; np.fmod is the same C fmod
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
-
-
-@njit(cache=True, error_model="numpy")
-def _observe(x, xdot, form, g, truth, eta, R):
-    """The truth about state x (derivative xdot): fills truth (TRUTH_* layout), eta (the model's
-    Euler angles, for the ground-truth log) and R (body -> model frame).
-
-    Frames per docs/conventions.md: NED = (x, -y, -z) of the model frame, FRD = (x, -y, -z) of the
-    body axes, (roll, pitch, yaw) = (phi, -theta, -psi). The specific force is R^T (xi_ddot + g e_z)
-    in body axes: (0, 0, g) at rest, (0, 0, -g) in FRD, what an ideal accelerometer reads.
-    The NED/FRD quaternion of a model-frame quaternion (w, x, y, z) is (w, x, -y, -z): the frame
-    change is a half turn about x on both sides, R_ned = T R T with T = diag(1, -1, -1).
-    """
-    if form == 0:
-        qw, qx, qy, qz = x[dyn.QQ], x[dyn.QQ + 1], x[dyn.QQ + 2], x[dyn.QQ + 3]
-        rotation_from_quaternion(qw, qx, qy, qz, R)
-        phi, theta, psi = euler_from_rotation(R)
-        p, q, r = x[dyn.QNU], x[dyn.QNU + 1], x[dyn.QNU + 2]
-        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        truth[0], truth[1], truth[2], truth[3] = qw / norm, qx / norm, -qy / norm, -qz / norm
-    else:
-        phi, theta, psi = x[dyn.EETA], x[dyn.EETA + 1], x[dyn.EETA + 2]
-        R[:, :] = rotation_matrix(phi, theta, psi)  # Eq. 3
-        if form == 1:
-            p, q, r = x[dyn.ERATE], x[dyn.ERATE + 1], x[dyn.ERATE + 2]
-        else:
-            nu = w_eta(phi, theta) @ x[dyn.ERATE : dyn.ERATE + 3]  # Eq. 4: the state holds eta_dot
-            p, q, r = nu[0], nu[1], nu[2]
-        # ZYX (yaw, pitch, roll) quaternion of the NED Euler angles (phi, -theta, -psi).
-        cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-        cp, sp = math.cos(-0.5 * theta), math.sin(-0.5 * theta)
-        cy, sy = math.cos(-0.5 * psi), math.sin(-0.5 * psi)
-        truth[0] = cr * cp * cy + sr * sp * sy
-        truth[1] = sr * cp * cy - cr * sp * sy
-        truth[2] = cr * sp * cy + sr * cp * sy
-        truth[3] = cr * cp * sy - sr * sp * cy
-    a0, a1, a2 = xdot[3], xdot[4], xdot[5] + g
-    truth[L.TRUTH_RATE] = p
-    truth[L.TRUTH_RATE + 1] = -q
-    truth[L.TRUTH_RATE + 2] = -r
-    truth[L.TRUTH_EULER] = phi
-    truth[L.TRUTH_EULER + 1] = -theta
-    truth[L.TRUTH_EULER + 2] = _wrap_pi(-psi)
-    truth[L.TRUTH_POS] = x[0]
-    truth[L.TRUTH_POS + 1] = -x[1]
-    truth[L.TRUTH_POS + 2] = -x[2]
-    truth[L.TRUTH_VEL] = x[3]
-    truth[L.TRUTH_VEL + 1] = -x[4]
-    truth[L.TRUTH_VEL + 2] = -x[5]
-    truth[L.TRUTH_ACC] = xdot[3]
-    truth[L.TRUTH_ACC + 1] = -xdot[4]
-    truth[L.TRUTH_ACC + 2] = -xdot[5]
-    truth[L.TRUTH_SF] = R[0, 0] * a0 + R[1, 0] * a1 + R[2, 0] * a2
-    truth[L.TRUTH_SF + 1] = -(R[0, 1] * a0 + R[1, 1] * a1 + R[2, 1] * a2)
-    truth[L.TRUTH_SF + 2] = -(R[0, 2] * a0 + R[1, 2] * a1 + R[2, 2] * a2)
-    eta[0] = phi
-    eta[1] = theta
-    eta[2] = psi
-
-
-@njit(cache=True, error_model="numpy")
-def _imu_over_period(prev, truth, period, g):
-    """What an ideal integrating IMU reports for the period that just ended: mean rate and mean specific force.
-
-    prev holds (q w, x, y, z, v n, e, d) at the start of the period and is updated to the end. The
-    gyro's rate is the rotation from the start attitude to the end one over the period (its delta
-    angle / T), the accelerometer's specific force the change of velocity over the period less
-    gravity, in the body axes of the mid-period attitude (delta velocity / T). So the samples
-    integrate to exactly the motion the model made, also across the ground's contact (which sets
-    the vehicle level and at rest in one physics step): an instantaneous value would miss that
-    impulse, and an estimator integrating it would be left with the tilt and velocity of before.
-    """
-    q0w, q0x, q0y, q0z = prev[0], prev[1], prev[2], prev[3]
-    q1w, q1x, q1y, q1z = truth[0], truth[1], truth[2], truth[3]
-    # delta = conj(q0) * q1: the rotation over the period in the start body axes (FRD).
-    dw = q0w * q1w + q0x * q1x + q0y * q1y + q0z * q1z
-    dx = q0w * q1x - q0x * q1w - q0y * q1z + q0z * q1y
-    dy = q0w * q1y + q0x * q1z - q0y * q1w - q0z * q1x
-    dz = q0w * q1z - q0x * q1y + q0y * q1x - q0z * q1w
-    if dw < 0.0:  # the short way round
-        dw, dx, dy, dz = -dw, -dx, -dy, -dz
-    sn = math.sqrt(dx * dx + dy * dy + dz * dz)
-    angle = 2.0 * math.atan2(sn, dw)
-    if sn > 1e-15:
-        ux, uy, uz = dx / sn, dy / sn, dz / sn
-    else:
-        ux, uy, uz = 0.0, 0.0, 0.0
-    truth[L.TRUTH_RATE] = angle * ux / period
-    truth[L.TRUTH_RATE + 1] = angle * uy / period
-    truth[L.TRUTH_RATE + 2] = angle * uz / period
-    # Mid-period attitude: q0 turned half way.
-    hc, hs = math.cos(0.25 * angle), math.sin(0.25 * angle)
-    hw, hx, hy, hz = hc, hs * ux, hs * uy, hs * uz
-    mw = q0w * hw - q0x * hx - q0y * hy - q0z * hz
-    mx = q0w * hx + q0x * hw + q0y * hz - q0z * hy
-    my = q0w * hy - q0x * hz + q0y * hw + q0z * hx
-    mz = q0w * hz + q0x * hy - q0y * hx + q0z * hw
-    fn = (truth[L.TRUTH_VEL] - prev[4]) / period
-    fe = (truth[L.TRUTH_VEL + 1] - prev[5]) / period
-    fd = (truth[L.TRUTH_VEL + 2] - prev[6]) / period - g
-    # R(m)^T f: NED to body FRD.
-    truth[L.TRUTH_SF] = ((1.0 - 2.0 * (my * my + mz * mz)) * fn + 2.0 * (mx * my + mw * mz) * fe
-                         + 2.0 * (mx * mz - mw * my) * fd)  # fmt: skip
-    truth[L.TRUTH_SF + 1] = (2.0 * (mx * my - mw * mz) * fn + (1.0 - 2.0 * (mx * mx + mz * mz)) * fe
-                             + 2.0 * (my * mz + mw * mx) * fd)  # fmt: skip
-    truth[L.TRUTH_SF + 2] = (2.0 * (mx * mz + mw * my) * fn + 2.0 * (my * mz - mw * mx) * fe
-                             + (1.0 - 2.0 * (mx * mx + my * my)) * fd)  # fmt: skip
-    prev[0:4] = truth[0:4]
-    prev[4:7] = truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
-
-
-@njit(cache=True, error_model="numpy")
-def _truth_of_period(kind, x, w, p, env, flags, scratch, ground, xdot, truth, aux, R, period, integrate, load, off,
-                     batt):  # fmt: skip
-    """The period's TRUTH vector: the model's derivative, _observe, then (integrate) the IMU's view
-    of the period that ended.
-
-    One compiled call per period instead of three (derivative, observation, integral): the model's
-    arrays as QuadModel holds them (``derivative_kernel``'s arguments), xdot filled with dx/dt;
-    aux: the model's Euler angles (3, for the ground-truth log) then the IMU's start of period
-    (7, _imu_over_period's prev); g is the plant's p[P_G]. ``integrate`` False (the first period,
-    or the same instant again): the instantaneous values stand, and prev starts from them.
-
-    The battery's load over the period just flown, unless off < 0 (no period flown): batt[0] +=
-    sum_i |load_i|^3 over the rotors not failed off (bit i of off: rotor i + 1 draws nothing),
-    batt[1] += 1 (see SimServer._battery_report). In here rather than in Python: a dozen float
-    operations on numpy scalars were ~1 us a period.
-    """
-    if off >= 0:
-        w0 = 0.0 if off & 1 else abs(load[0])
-        w1 = 0.0 if off & 2 else abs(load[1])
-        w2 = 0.0 if off & 4 else abs(load[2])
-        w3 = 0.0 if off & 8 else abs(load[3])
-        batt[0] += w0 * w0 * w0 + w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3
-        batt[1] += 1.0
-    derivative_kernel(kind, x, w, p, env, flags, scratch, ground, xdot)
-    g = p[P_G]
-    prev = aux[3:10]
-    _observe(x, xdot, kind, g, truth, aux[0:3], R)
-    if integrate:
-        _imu_over_period(prev, truth, period, g)
-    else:
-        prev[0:4] = truth[0:4]
-        prev[4:7] = truth[L.TRUTH_VEL : L.TRUTH_VEL + 3]
 
 
 @dataclass(frozen=True)
@@ -426,7 +276,10 @@ class SimServer:
         self._batt_state = BatteryState.full(self._batt_params)
         # Since the last report: the sum over the periods of sum_i |w_i|^3, (rad/s)^3, and the number
         # of periods (accumulated by _truth_of_period).
-        self._batt_load = np.zeros(2)
+        # The server's per-period arrays: views of one array (sitl.period's A_* layout), the one
+        # argument they are to the period's compiled call.
+        self._arena = K.arena(config.home)
+        self._batt_load = self._arena[K.A_BATT : K.A_BATT + 2]
         self._batt_every = max(1, config.rate // BATTERY_RATE_HZ)
         self._batt_vec = np.zeros(L.BATT_SIZE)
         self.runner = ScenarioRunner(config.scenario) if config.scenario is not None else None
@@ -445,17 +298,23 @@ class SimServer:
         self._substeps = config.substeps
         self._steps_per_second = config.rate
         self._w_max = self.model.params.w_max
-        self._w_cmd = np.zeros(4)
-        self._truth = np.zeros(L.TRUTH_SIZE)  # filled in place every period (the sensors read it, the codec frames it)
-        self._aux = np.zeros(10)  # _truth_of_period's eta and IMU start of period, one argument
+        a = self._arena
+        self._w_cmd = a[K.A_W : K.A_W + 4]
+        self._truth = a[K.A_TRUTH : K.A_TRUTH + L.TRUTH_SIZE]  # filled in place every period (the sensors read it, the codec frames it)
+        self._aux = a[K.A_AUX : K.A_AUX + 10]  # truth_of_period's eta and IMU start of period, one argument
         self._eta = self._aux[0:3]
-        self._imu_prev = self._aux[3:10]  # attitude and velocity at the start of the period (_imu_over_period)
-        self._xdot = np.empty(self.model.x.size)  # the model's derivative, filled in place
-        self._x_seen: np.ndarray | None = None  # the model's state array that _xi and _xi_dot view
-        self._xi = self._xi_dot = self._xdot
+        self._imu_prev = self._aux[3:10]  # attitude and velocity at the start of the period (imu_over_period)
+        self._xdot = a[K.A_XDOT : K.A_XDOT + self.model.x.size]  # the model's derivative, filled in place
+        self._sensor_vec = a[K.A_SENS : K.A_SENS + L.SENSOR_SIZE]
+        # The period kernel's arguments fixed for the model's, environment's, sensors' and encoder's life.
+        model = self.model
+        rotors, stages, wrench = model.kernel_arrays
+        self._m = (model.kind, model.env, model.flags, model.dt, self._substeps, model.ground, rotors, stages, wrench,
+                   model.scratch, *self.environment.kernel_arrays, *self.sensors.kernel_arrays,
+                   *self.encoder.kernel_arrays)  # fmt: skip
         self._imu_prev_us = -1
         self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
-        self._R = np.eye(3)
+        self._R = a[K.A_R : K.A_R + 9].reshape(3, 3)  # a view (the arena is contiguous)
         self._steps = 0
         self._time_usec = 0
         self._flight_start_us: int | None = None  # the first armed step: scenario time 0
@@ -629,7 +488,12 @@ class SimServer:
         self._advance(w, armed=bool(msg.mode & ARMED_FLAG))
 
     def _advance(self, w: np.ndarray, armed: bool = True) -> None:
-        """One control period with rotor speed commands w (rad/s), then the new state out."""
+        """One control period with rotor speed commands w (rad/s), then the new state out.
+
+        The period's work is one compiled call (``sitl.period.run_period``: environment, plant,
+        truth, sensors and, unless a fix or a battery report comes in it, the datagram); the owners'
+        Python parts run around it.
+        """
         clock, stats = time.perf_counter_ns, self.stats
         t0 = clock()
         if self._t_mark:  # called for a datagram just received (not, say, from a test directly)
@@ -638,22 +502,48 @@ class SimServer:
         steps = self._steps
         if steps == 0:
             stats.cpu_start_ns = time.process_time_ns()
+        if w is not self._w_cmd:
+            self._w_cmd[:] = w
         env = self.environment
-        t = self._time_usec / 1e6
+        t_us = self._time_usec
+        t = t_us / 1e6
         if self._flight_start_us is None and armed:
-            self._flight_start_us = self._time_usec
+            self._flight_start_us = t_us
             env.start_flight(t)
         self._environment_step(t)
-        self.model.step(w, self._substeps)
+        row = env.begin_step(t, self._period_s)
+        sensors = self.sensors
+        k = sensors.begin_period()
+        steps += 1
+        now_us = steps * self._period_us
+        # The datagram is framed in the kernel unless a fix or a battery report is to go in it.
+        battery_due = steps % self._batt_every == 0
+        frame = not (battery_due or sensors.fix_due(now_us))
+        model, m = self.model, self._m
+        n = run_period(self._arena, m[0], model.x, model.p, m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9],
+                       m[10], m[11], row, m[12], m[13], k, m[14], m[15], m[16], m[17], m[18], m[19],
+                       self._period_s, self._imu_prev_us == t_us, self._motors_off, now_us, m[20], m[21], m[22],
+                       frame)  # fmt: skip
+        model.advanced(self._substeps, n != NOT_FINITE)  # raises if the state is no longer finite
         # (The counters' and stats' step counts are written on close: no field writes a period.)
-        self._steps = steps = steps + 1
-        self._time_usec = steps * self._period_us
-        t1 = clock()
-        stats.plant_ns += t1 - t0
-        sensors, gps, battery = self._sample(w)  # and the battery's load over this period: the commanded speeds
-        t2 = clock()
-        stats.sensors_ns += t2 - t1
-        self._frame_state(sensors, gps, battery)
+        self._steps = steps
+        self._time_usec = now_us
+        self._imu_prev_us = now_us
+        if frame:
+            sensors.end_period(now_us)  # no fix this period: only its index advances
+            self._state_datagram = self.encoder.view(n)
+            t2 = clock()
+            stats.plant_ns += t2 - t0
+        else:
+            t1 = clock()
+            stats.plant_ns += t1 - t0
+            gps = sensors.end_period(now_us)
+            battery = self._battery_report() if battery_due else None
+            self._state_datagram = self.encoder.period_view(now_us, self._truth, self._sensor_vec, gps, battery)
+            t2 = clock()
+            stats.sensors_ns += t2 - t1
+        if self._log is not None:
+            self._log.append(now_us / 1e6, model.x, self._eta, model.w)
         if env.param_changes:
             for name, value in env.drain_param_changes():  # a push, twist or gust ended: its trigger is back to default
                 self._send_param(name, value)
@@ -663,7 +553,7 @@ class SimServer:
             t2 += clock() - t3
         # _send_state, inline (two calls fewer a period).
         if steps % self._steps_per_second == 0:
-            self._send(self.encoder.heartbeat_origin(self._time_usec, self.config.home))
+            self._send(self.encoder.heartbeat_origin(now_us, self.config.home))
         try:
             self.sock.sendto(self._state_datagram, self._peer)
         except OSError:  # the autopilot's port is gone; it will come back from somewhere
@@ -672,14 +562,14 @@ class SimServer:
         stats.send_ns += t3 - t2
 
     def _environment_step(self, t: float) -> None:
-        """The scenario events due and the environment for the next period, at sim time t.
+        """The scenario events due and the plant's parameters for the next period, at sim time t.
 
         The scenario's times and the environment's random stream count from the vehicle's first
         armed step, not from process start: a ground station arms on whichever step the wall clock
         lets it, and the same seed and scenario must give the same flight however long the
         vehicle waited on the ground.
         """
-        env, model = self.environment, self.model
+        env = self.environment
         runner = self.runner
         if runner is not None and not runner.done and self._flight_start_us is not None:
             t_flight = (self._time_usec - self._flight_start_us) / 1e6  # from integers: exact at any start
@@ -689,15 +579,8 @@ class SimServer:
             # snapshot of _apply_scenario the rest of the time.
             if self._scenario_ramps or (due is not None and due - t_flight <= self._period_s):
                 self._apply_scenario(t_flight)
-        x = model.x
-        if x is not self._x_seen:  # a new state array (QuadModel.reset): new views of it (else two views a period)
-            self._x_seen, self._xi, self._xi_dot = x, x[0:3], x[3:6]
-        env.step(t, self._period_s, self._xi, self._xi_dot, self._R, model.env)  # filled in place, no new array
-        if self._motors_off:
-            for i in range(MOTOR_COUNT):
-                if self._motors_off & (1 << i):
-                    model.env[dyn.E_MUL + i] = 0.0  # an injected motor failure: that rotor is off
         if env.plant_params_version != self._plant_version:
+            model = self.model
             self._plant_version = env.plant_params_version
             model.params = env.plant_params()
             self._w_max = model.params.w_max
@@ -746,7 +629,7 @@ class SimServer:
             load, off = self._w_cmd, -1
         else:
             off = self._motors_off
-        _truth_of_period(self._form, model.x, model.w, model.p, model.env, model.flags, model.scratch, model.ground,
+        truth_of_period(self._form, model.x, model.w, model.p, model.env, model.flags, model.scratch, model.ground,
                          self._xdot, self._truth, self._aux, self._R, self._period_s, integrate, load, off,
                          self._batt_load)  # fmt: skip
         self._imu_prev_us = self._time_usec

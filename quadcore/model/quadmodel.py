@@ -263,6 +263,22 @@ class QuadModel:
         w_in = w_cmd if isinstance(w_cmd, np.ndarray) and w_cmd.dtype == _F64 else np.asarray(w_cmd, dtype=float)
         ok = _advance(self._kind, self.x, self._rotors, w_in, self.p, self.env, self.flags, self.dt, n, self._stages,
                       self._wrench, self.ground)  # fmt: skip
+        self.advanced(n, ok)
+
+    @property
+    def kind(self) -> int:
+        """The formulation's code in the compiled kernels (0 quaternion, 1 Newton-Euler, 2 Euler-Lagrange)."""
+        return self._kind
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rotor rows R_*, RK4 stages, wrench buffer): ``_advance``'s work arrays, fixed for the model's
+        life, for a caller that runs ``_advance`` inside its own compiled period (then ``advanced``)."""
+        return self._rotors, self._stages, self._wrench
+
+    def advanced(self, n: int, ok: bool) -> None:
+        """``step`` after its kernel: n physics steps were taken (ok: the state is finite); raises
+        NonFiniteStateError or SingularAttitudeError as ``step`` does."""
         self.steps += n
         self.t = self.steps * self.dt
         if not ok:

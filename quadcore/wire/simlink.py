@@ -405,6 +405,17 @@ class LinkEncoder:
         self._no_batt = np.zeros(L.BATT_SIZE)
 
     @property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(output buffer, float32 cell, (seq, sysid, compid)): ``_frame_period``'s arrays, fixed for the
+        encoder's life, for a caller that frames the period inside its own compiled call; ``view(n)``
+        is then the datagram."""
+        return self._out, self._cell, self._ids
+
+    def view(self, n: int) -> memoryview:
+        """The first n bytes of the output buffer (the datagram ``_frame_period`` framed there), not copied."""
+        return self._out_view[:n]
+
+    @property
     def seq(self) -> int:
         """The sequence number of the next frame (one counter for all the SITL's messages)."""
         return int(self._ids[0])

@@ -308,21 +308,45 @@ class SensorSuite:
         Returns (HIL_SENSOR vector float64[SENSOR_SIZE], HIL_GPS vector float64[GPS_SIZE] or None
         on the periods without a fix message). Call once per control period, in order.
         """
+        k = self.begin_period()
+        out = np.empty(SENSOR_SIZE)  # new each period: the caller may keep it
+        if not _sample_kernel(truth, k, self._noise_blk, k % BLOCK, self._q, self._st, self._ring, self._modes,
+                              self._stuck_valid, out):  # fmt: skip
+            raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
+        return out, self.end_period(t_us)
+
+    def begin_period(self) -> int:
+        """``sample`` up to its compiled kernel: the period's index k (the kernel's row is k % BLOCK),
+        the block of random numbers drawn when it starts. Exactly one kernel call with
+        ``kernel_arrays`` and then ``end_period`` must follow (``sitl.period`` runs the kernel)."""
         k = self._k
-        i = k % BLOCK
-        blk = self._noise_blk
-        if i == 0:
+        if k % BLOCK == 0:
+            blk = self._noise_blk
             blk[:, N_IMU:N_MAG] = self._rng_imu.standard_normal((BLOCK, IMU_DRAWS))
             blk[:, N_MAG:N_BARO] = self._rng_mag.standard_normal((BLOCK, MAG_DRAWS))
             blk[:, N_BARO:N_GPS] = self._rng_baro.standard_normal((BLOCK, BARO_DRAWS))
             blk[:, N_GPS:N_FAULT] = self._rng_gps.standard_normal((BLOCK, GPS_DRAWS))
             blk[:, N_FAULT:N_SIZE] = self._rng_fault.random((BLOCK, FAULT_DRAWS))
-        out = np.empty(SENSOR_SIZE)  # new each period: the caller may keep it
-        if not _sample_kernel(truth, k, blk, i, self._q, self._st, self._ring, self._modes, self._stuck_valid, out):
-            raise ValueError(f"truth must have shape ({TRUTH_SIZE},), got {truth.shape}")
+        return k
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """(random block, Q_* parameters, S_* states, delay line, fault modes, stuck validity):
+        ``_sample_kernel``'s arrays, fixed for the suite's life (written and advanced in place)."""
+        return self._noise_blk, self._q, self._st, self._ring, self._modes, self._stuck_valid
+
+    def fix_due(self, t_us: int) -> bool:
+        """Whether ``end_period(t_us)`` may return a fix (a fix is due or a GPS fault is to start)."""
+        return t_us >= self._next_gps_us or self._gps_faulted
+
+    def end_period(self, t_us: int) -> np.ndarray | None:
+        """``sample`` after its kernel: the HIL_GPS vector of period t_us, or None on the periods without one."""
+        k = self._k
         self._k = k + 1
         if t_us < self._next_gps_us and not self._gps_faulted:
-            return out, None  # the common period: no fix due, no GPS fault to start
+            return None  # the common period: no fix due, no GPS fault to start
+        i = k % BLOCK
+        blk = self._noise_blk
         noise = blk[i]
         gps_mode = int(self._modes[FAILURE_UNIT_SENSOR_GPS])
         fault_u = noise[N_FAULT:N_SIZE]
@@ -331,7 +355,7 @@ class SensorSuite:
             self._gps_blackout_s = garbage_blackout_s(fault_u)
         self._gps_faulted = False  # its onset is taken (or it needs none)
         if t_us < self._next_gps_us:
-            return out, None
+            return None
         gps_n = noise[N_GPS:N_FAULT]
         interval = self._gps_interval_us
         self._next_gps_us = (t_us // interval + 1) * interval
@@ -340,10 +364,10 @@ class SensorSuite:
         fix = gps_fix(self._params.gps, self.home, row[0:3], row[3:6], self._gps_z, gps_n)
         if gps_mode == FAILURE_TYPE_OK:
             self._gps_last_good = fix
-            return out, fix
+            return fix
         since = 0.0 if self._gps_onset_us is None else (t_us - self._gps_onset_us) * 1e-6
         reported = apply_gps_fault(gps_mode, fix, self._gps_last_good, bool(self._on[FAILURE_UNIT_SENSOR_GPS] >= 0.5),
                                    since, self._gps_blackout_s, fault_u)
         if gps_mode not in (FAILURE_TYPE_OFF, FAILURE_TYPE_STUCK):
             self._gps_last_good = fix
-        return out, reported
+        return reported

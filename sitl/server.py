@@ -31,11 +31,9 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
-from numba import njit
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from quadcore.model import dynamics as dyn
 from quadcore.wire import sim_layout as L
 from sitl.environment import SIM_PARAM_BY_NAME, SIM_PARAMS, Environment, validate_sim_param
 from quadcore.frames import DEFAULT_HOME, GeoOrigin
@@ -188,11 +186,12 @@ class PeriodStats:
     decode_ns: int = 0
     """Decoding the datagram and dispatching its messages, up to the period's work."""
     plant_ns: int = 0
-    """Scenario, environment and the model's RK4 steps."""
+    """Scenario, environment, the model's RK4 steps, the period's truth and sensors, and (on the
+    periods without a fix or a battery report) the datagram's framing: one compiled call (sitl.period)."""
     sensors_ns: int = 0
-    """The period's truth (observation, the IMU's integral, the battery's load), sensors and battery report."""
+    """On the periods with a fix or a battery report: the fix, the battery report and the framing."""
     send_ns: int = 0
-    """Framing the period's datagram and sending it (and a heartbeat when due)."""
+    """Sending the period's datagram (and a heartbeat when due)."""
     cpu_start_ns: int = 0
     """Process CPU time at the first period."""
 

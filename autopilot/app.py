@@ -431,12 +431,16 @@ class AutopilotApp:
         perf = time.perf_counter_ns
         stats = self.stats
         next_wall = 0.0
-        load_t0, load_wait0 = time.monotonic(), 0
-        stats.started, stats.cpu_started = time.perf_counter(), _cpu_seconds()
         # Everything built so far lives as long as the process: out of the collector's way, so that a
         # full collection does not walk numba's, numpy's and pymavlink's objects in the middle of a step.
+        t_gc = time.process_time()
         gc.collect()
         gc.freeze()
+        log.debug("gc.collect + gc.freeze before the loop: %.0f ms CPU", (time.process_time() - t_gc) * 1e3)
+        # The per-step counters start after that one-off collection (~0.1-0.3 s of CPU with numba's
+        # objects loaded), which is start-up, not a control step's cost.
+        load_t0, load_wait0 = time.monotonic(), 0
+        stats.started, stats.cpu_started = time.perf_counter(), _cpu_seconds()
         while not self._stop:
             t0 = perf()
             ready = wait(SELECT_TIMEOUT_S)
@@ -477,11 +481,13 @@ class AutopilotApp:
         if frame.battery is not None:  # 10 Hz; before the step, so that a failsafe's mode flies this step
             self._battery_report(frame.battery, t_usec)
         t_est = t1
+        now = None
         try:
             est = self.nav.update(frame)
             t_est = clock()
             self._check_position(self.nav.position_valid)
-            w = flight.step(est, time.monotonic())
+            now = time.monotonic()  # the step's one wall-clock reading (the flight clock, the telemetry's stall watch)
+            w = flight.step(est, now)
         except Exception:  # noqa: BLE001 - a flight-code bug must not take the process and its links down
             w = self._step_failed()
         t2 = clock()
@@ -490,7 +496,7 @@ class AutopilotApp:
         links = self.links
         links.hold()  # the step's telemetry: one datagram per link
         try:
-            self.telemetry.tick(t_usec, w)
+            self.telemetry.tick(t_usec, w, now)
         except Exception:  # noqa: BLE001 - lost telemetry is bad, a vehicle without control is worse
             self._duty_failed("telemetry")
         links.release()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import pytest
 
 from quadcore.wire.fastmav import CRC_EXTRA, Framer, crc16, frame_ok, mavlink, resequence, unpack_payload
@@ -80,3 +82,34 @@ def test_pack_is_pymavlink_pack_for_every_numeric_message_and_falls_back_for_the
     assert taken > 150  # most of the dialect takes the fast path
     statustext = mavlink.MAVLink_statustext_message(4, b"hello", 0, 0)
     assert fastmav._PACKERS.get(type(statustext), "unseen") is None  # char fields: pymavlink's pack
+
+
+def test_unbuilt_packs_as_the_pymavlink_message_it_stands_for():
+    # Telemetry sends its streams as Unbuilt (class + constructor arguments): every message of the
+    # dialect must frame to pymavlink's bytes, with trailing extensions left to their defaults too,
+    # and read as the pymavlink message (fields, get_type, id) where something looks at it.
+    from quadcore.wire import fastmav
+
+    tx = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
+    framed = 0
+    for k, cls in enumerate(mavlink.mavlink_map.values()):
+        if cls.__name__ == "MAVLink_bad_data" or not hasattr(cls, "ordered_fieldnames"):
+            continue
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        args = []
+        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+            value = b"ab" if ftype == "char" else (k % 7 + 0.37 if ftype in ("float", "double") else k % 5 + 1)
+            args.append(value if ftype == "char" or not lengths[name] else [value] * lengths[name])
+        required = sum(p.default is inspect.Parameter.empty for p in inspect.signature(cls.__init__).parameters.values()) - 1
+        for given in (args, args[:required]):
+            tx.seq = k & 0xFF
+            expected = cls(*given).pack(tx)
+            out = fastmav.Unbuilt(cls, *given)
+            assert fastmav.pack(out, tx) == expected, cls.__name__
+            assert out.id == cls(*given).id and out.get_type() == cls(*given).get_type()
+        framed += fastmav._WIRE[cls] is not None
+    assert framed > 150
+    battery = fastmav.Unbuilt(mavlink.MAVLink_battery_status_message, 3, 0, 1, 2500, [4100] * 10, 50, 10, 20, 80)
+    assert battery.id == 3  # pymavlink's object: the battery's id field shadows the message id
+    hb = fastmav.Unbuilt(mavlink.MAVLink_heartbeat_message, 2, 12, 29, 0x04040000, 3, 3)
+    assert hb.id == 0 and hb.custom_mode == 0x04040000 and hb.to_dict()["type"] == 2

@@ -63,7 +63,8 @@ from autopilot.mavlink.mission_protocol import MissionCurrentMessage
 from autopilot.mavlink.modes import Profile, encode
 from autopilot.safety.battery_failsafe import BatteryLevel
 from autopilot.safety.battery_monitor import BatteryMonitor
-from quadcore.frames import euler_ned_from_model, frd_from_body, heading_deg, ned_from_model
+from quadcore.frames import euler_ned_from_model, heading_deg
+from quadcore.wire.fastmav import Unbuilt
 from quadcore.wire.sim_layout import (
     GPS_ALT, GPS_COG, GPS_EPH, GPS_EPV, GPS_FIX, GPS_LAT, GPS_LON, GPS_SATS, GPS_SPEED, SENSOR_ACC, SENSOR_FIELDS,
     SENSOR_PALT, SENSOR_PRESS, SENSOR_TEMP,
@@ -280,16 +281,18 @@ class Telemetry:
 
     # ------------------------------------------------------------------ scheduling
 
-    def tick(self, t_us: int, w: np.ndarray | None = None) -> None:
+    def tick(self, t_us: int, w: np.ndarray | None = None, now: float | None = None) -> None:
         """Called after every control step: events, on-change messages and the streams due at ``t_us``.
 
-        ``w``: the rotor commands just sent (rad/s), for VFR_HUD's throttle.
+        ``w``: the rotor commands just sent (rad/s), for VFR_HUD's throttle; ``now``: the step's wall
+        clock (``clock``'s time; None: read it here). Most steps have nothing due (at the default rates
+        streams fall due on every 50 ms of simulated time: one step in 12.5), and return after the events.
         """
         if t_us < self.t_us:  # the simulator restarted: its clock starts again
             self._restart()
         self.t_us = t_us
         self._w = w
-        self._last_tick_wall = self._clock()
+        self._last_tick_wall = self._clock() if now is None else now
         flight = self.flight
         events = flight.drain_events()
         if events:
@@ -299,14 +302,17 @@ class Telemetry:
             self._emit(self.home_position())
         if t_us < self._next_due:
             return
-        nxt = None
+        nxt = 1 << 62
+        emit = self._emit
         for s in self._active:
-            if t_us >= s.next_due:
-                self._emit(s.build())
-                s.next_due = (t_us // s.interval_us + 1) * s.interval_us
-            if nxt is None or s.next_due < nxt:
-                nxt = s.next_due
-        self._next_due = nxt if nxt is not None else 1 << 62
+            due = s.next_due
+            if t_us >= due:
+                emit(s.build())
+                interval = s.interval_us
+                due = s.next_due = (t_us // interval + 1) * interval
+            if due < nxt:
+                nxt = due
+        self._next_due = nxt
 
     def wall_tick(self) -> None:
         """Wall-clock fallback: HEARTBEAT + SYS_STATUS while the simulation stalls or crawls (and the
@@ -343,7 +349,7 @@ class Telemetry:
     def _on_events(self, events: list[Event]) -> None:
         for ev in events:
             if isinstance(ev, ItemReached):
-                self._emit(M.MAVLink_mission_item_reached_message(max(ev.seq, 0)))
+                self._emit(Unbuilt(M.MAVLink_mission_item_reached_message, max(ev.seq, 0)))
             elif isinstance(ev, StatusText):
                 self.statustext(ev.text, ev.severity)
             elif isinstance(ev, (ModeChanged, ArmedChanged)):
@@ -433,7 +439,7 @@ class Telemetry:
             status = M.MAV_STATE_ACTIVE
         else:
             status = M.MAV_STATE_STANDBY
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, self.profile.autopilot, base, custom, status, 3)
+        return Unbuilt(M.MAVLink_heartbeat_message, M.MAV_TYPE_QUADROTOR, self.profile.autopilot, base, custom, status, 3)
 
     def health_bits(self) -> int:
         """SYS_STATUS onboard_control_sensors_health."""
@@ -469,13 +475,13 @@ class Telemetry:
         else:
             mv, ca, pct = min(int(round(r.voltage_v * 1000)), UINT16_MAX - 1), _centi_amps(r.current_a), _percent(r.remaining)
         present = SENSORS_PRESENT | (_GEOFENCE if self.geofence is not None and self.geofence.present else 0)
-        return M.MAVLink_sys_status_message(
+        return Unbuilt(M.MAVLink_sys_status_message,
             present, present, self.health_bits(), min(int(self.load_permille), 1000),
             mv, ca, pct, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 
     def system_time(self) -> Any:
-        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms())
+        return Unbuilt(M.MAVLink_system_time_message, int(time.time() * 1e6), self._boot_ms())
 
     def _boot_ms(self) -> int:
         return (max(self.t_us, 0) // 1000) & 0xFFFFFFFF
@@ -485,16 +491,16 @@ class Telemetry:
         if est is None:
             return None
         roll, pitch, yaw = euler_ned_from_model(est.eta)
-        p, q, r = frd_from_body(est.nu)
-        return M.MAVLink_attitude_message(self._boot_ms(), roll, pitch, yaw, p, q, r)
+        p, q, r = _ned(est.nu)
+        return Unbuilt(M.MAVLink_attitude_message, self._boot_ms(), roll, pitch, yaw, p, q, r)
 
     def local_position_ned(self) -> Any:
         est = self.flight.estimate
         if est is None:
             return None
-        x, y, z = ned_from_model(est.xi)
-        vx, vy, vz = ned_from_model(est.xi_dot)
-        return M.MAVLink_local_position_ned_message(self._boot_ms(), x, y, z, vx, vy, vz)
+        x, y, z = _ned(est.xi)
+        vx, vy, vz = _ned(est.xi_dot)
+        return Unbuilt(M.MAVLink_local_position_ned_message, self._boot_ms(), x, y, z, vx, vy, vz)
 
     def _geodetic(self) -> tuple[float, float, float] | None:
         """(lat, lon, alt AMSL) of the current estimate, computed once per control step."""
@@ -506,7 +512,7 @@ class Telemetry:
             return cache[1]
         if self._geo is None or self._geo.origin != home:
             self._geo = LocalGeodetic(home)
-        geo = self._geo.to_geodetic(ned_from_model(est.xi))
+        geo = self._geo.to_geodetic(_ned(est.xi))
         self._geo_cache = (self.t_us, geo)
         return geo
 
@@ -515,8 +521,8 @@ class Telemetry:
         if geo is None:
             return None
         est = self.flight.estimate
-        vn, ve, vd = ned_from_model(est.xi_dot)
-        return M.MAVLink_global_position_int_message(
+        vn, ve, vd = _ned(est.xi_dot)
+        return Unbuilt(M.MAVLink_global_position_int_message,
             self._boot_ms(), _deg_e7(geo[0]), _deg_e7(geo[1]), int(round(geo[2] * 1000)),
             int(round(est.xi[2] * 1000)), _cms(vn), _cms(ve), _cms(vd), _cdeg(heading_deg(est.eta[2])),
         )  # fmt: skip
@@ -528,12 +534,12 @@ class Telemetry:
         if gps is None or (self.t_us - nav.gps_t_us) > GPS_STALE_US or gps[GPS_FIX] < M.GPS_FIX_TYPE_2D_FIX:
             fix = M.GPS_FIX_TYPE_NO_GPS if gps is None else M.GPS_FIX_TYPE_NO_FIX
             sats = 0 if gps is None else int(gps[GPS_SATS])
-            return M.MAVLink_gps_raw_int_message(max(self.t_us, 0), fix, 0, 0, 0, UINT16_MAX, UINT16_MAX, 0,
+            return Unbuilt(M.MAVLink_gps_raw_int_message, max(self.t_us, 0), fix, 0, 0, 0, UINT16_MAX, UINT16_MAX, 0,
                                                  UINT16_MAX, sats)  # fmt: skip
         speed = float(gps[GPS_SPEED])
         cog = _cdeg(float(gps[GPS_COG]) % 360.0) if speed >= 0.1 else UINT16_MAX
         eph, epv = float(gps[GPS_EPH]), float(gps[GPS_EPV])
-        return M.MAVLink_gps_raw_int_message(
+        return Unbuilt(M.MAVLink_gps_raw_int_message,
             nav.gps_t_us, int(gps[GPS_FIX]), _deg_e7(gps[GPS_LAT]), _deg_e7(gps[GPS_LON]),
             int(round(gps[GPS_ALT] * 1000)), _dop(eph), _dop(epv), min(int(round(speed * 100)), UINT16_MAX - 1),
             cog, int(gps[GPS_SATS]), 0, int(round(eph * 1000)), int(round(epv * 1000)), 100, 0, 0,
@@ -544,15 +550,15 @@ class Telemetry:
         if est is None or nav is None:
             return None
         w, x, y, z = (float(v) for v in nav.quaternion)
-        p, q, r = frd_from_body(est.nu)
-        return M.MAVLink_attitude_quaternion_message(self._boot_ms(), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+        p, q, r = _ned(est.nu)
+        return Unbuilt(M.MAVLink_attitude_quaternion_message, self._boot_ms(), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
 
     def highres_imu(self) -> Any:
         nav = self.nav
         s = None if nav is None else nav.sensors
         if s is None:
             return None
-        return M.MAVLink_highres_imu_message(
+        return Unbuilt(M.MAVLink_highres_imu_message,
             max(self.t_us, 0), *(float(v) for v in s[SENSOR_ACC:SENSOR_ACC + 9]), float(s[SENSOR_PRESS]), 0.0,
             float(s[SENSOR_PALT]), float(s[SENSOR_TEMP]), int(s[SENSOR_FIELDS]) & 0xFFFF, 0,
         )  # fmt: skip
@@ -562,7 +568,7 @@ class Telemetry:
         s = None if nav is None else nav.sensors
         if s is None:
             return None
-        return M.MAVLink_scaled_pressure_message(self._boot_ms(), float(s[SENSOR_PRESS]), 0.0,
+        return Unbuilt(M.MAVLink_scaled_pressure_message, self._boot_ms(), float(s[SENSOR_PRESS]), 0.0,
                                                  int(round(float(s[SENSOR_TEMP]) * 100)), 0)  # fmt: skip
 
     def estimator_status(self) -> Any:
@@ -570,7 +576,7 @@ class Telemetry:
         if nav is None or self.t_us < 0:
             return None
         st = nav.status
-        return M.MAVLink_estimator_status_message(
+        return Unbuilt(M.MAVLink_estimator_status_message,
             self.t_us, int(st.flags), float(st.vel_ratio), float(st.pos_horiz_ratio), float(st.pos_vert_ratio),
             float(st.mag_ratio), 0.0, 0.0, _finite(st.pos_horiz_accuracy), _finite(st.pos_vert_accuracy),
         )  # fmt: skip
@@ -579,25 +585,25 @@ class Telemetry:
         est = self.flight.estimate
         if est is None:
             return None
-        vn, ve, vd = ned_from_model(est.xi_dot)
+        vn, ve, vd = _ned(est.xi_dot)
         speed = math.hypot(vn, ve)
         home = self.flight.home
         alt = float(est.xi[2]) + (home.alt if home is not None else 0.0)
         throttle = 0
         w = self._w
         if w is not None:
-            throttle = int(round(min(max(float(np.mean(w)) / self.flight.settings.vehicle.w_max, 0.0), 1.0) * 100))
+            throttle = int(round(min(max(_mean(w) / self.flight.settings.vehicle.w_max, 0.0), 1.0) * 100))
         heading = int(round(heading_deg(est.eta[2]))) % 360
-        return M.MAVLink_vfr_hud_message(speed, speed, heading, throttle, alt, -vd)
+        return Unbuilt(M.MAVLink_vfr_hud_message, speed, speed, heading, throttle, alt, -vd)
 
     def extended_sys_state(self) -> Any:
-        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(self.flight.landed_state))
+        return Unbuilt(M.MAVLink_extended_sys_state_message, M.MAV_VTOL_STATE_UNDEFINED, int(self.flight.landed_state))
 
     def home_position(self) -> Any:
         home = self.flight.home
         if home is None:
             return None
-        return M.MAVLink_home_position_message(
+        return Unbuilt(M.MAVLink_home_position_message,
             _deg_e7(home.lat), _deg_e7(home.lon), int(round(home.alt * 1000)), 0.0, 0.0, 0.0,
             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, max(self.t_us, 0),
         )  # fmt: skip
@@ -616,10 +622,12 @@ class Telemetry:
 
     def position_target_local_ned(self) -> Any:
         f = self.flight
-        sp = f.setpoint_ned
-        if f.mode is not FlightMode.OFFBOARD or sp is None:
+        if f.mode is not FlightMode.OFFBOARD:  # first: the setpoint of a mission leg costs a trajectory evaluation
             return None
-        return M.MAVLink_position_target_local_ned_message(
+        sp = f.setpoint_ned
+        if sp is None:
+            return None
+        return Unbuilt(M.MAVLink_position_target_local_ned_message,
             self._boot_ms(), M.MAV_FRAME_LOCAL_NED, _POS_TARGET_MASK, float(sp[0]), float(sp[1]), float(sp[2]),
             0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         )  # fmt: skip
@@ -638,7 +646,7 @@ class Telemetry:
         left = mon.time_remaining_s()
         decision = mon.decision
         charge = decision.level.charge_state if decision is not None else M.MAV_BATTERY_CHARGE_STATE_UNDEFINED
-        return M.MAVLink_battery_status_message(
+        return Unbuilt(M.MAVLink_battery_status_message,
             0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, max(-32767, min(temp, INT16_MAX)), voltages,
             _centi_amps(r.current_a), int(round(r.consumed_mah)), int(round(r.energy_j / 100.0)),
             _percent(r.remaining), 0 if left is None else min(int(round(left)), 2**31 - 1), charge, voltages_ext,
@@ -715,6 +723,21 @@ class LocalGeodetic:
         s_lat, c_lat = math.sin(lat), math.cos(lat)
         alt = p * c_lat + z * s_lat - _WGS84_A * math.sqrt(1.0 - _WGS84_E2 * s_lat * s_lat)
         return math.degrees(lat), math.degrees(math.atan2(y, x)), alt
+
+
+def _ned(v: Any) -> tuple[float, float, float]:
+    """``quadcore.frames.ned_from_model(v)`` (also ``frd_from_body``: the same axis change) as three floats,
+    without building an array: the same products (x 1, y -1, z -1), so the same values to the bit."""
+    return float(v[0]), float(v[1]) * -1.0, float(v[2]) * -1.0
+
+
+def _mean(w: Any) -> float:
+    """``float(np.mean(w))`` of the rotor commands: for four values numpy adds them in order and divides
+    by 4 (no pairwise split below 8), which plain floats do the same to the bit at a tenth of the cost."""
+    if len(w) != 4:
+        return float(np.mean(w))
+    a, b, c, d = (float(x) for x in w)
+    return (a + b + c + d) / 4.0
 
 
 def _percent(remaining: float) -> int:

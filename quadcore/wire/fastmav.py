@@ -11,6 +11,7 @@ pymavlink.
 
 from __future__ import annotations
 
+import inspect
 import operator
 import struct
 from typing import Any, Callable
@@ -97,6 +98,82 @@ _Packer = tuple[Framer, Callable[[Any], tuple]]
 _PACKERS: dict[type, _Packer | None] = {}
 
 
+class Unbuilt:
+    """A message to send, not built as a pymavlink object: its class and its constructor's arguments.
+
+    Telemetry sends about a hundred stream messages per simulated second and reads none of them
+    back; building each as a pymavlink object (~2 us) only for ``pack`` to read its fields again
+    costs more than framing it. ``pack`` frames an Unbuilt straight from ``args``. Anything that
+    reads it as a message (a field, ``get_type()``, ``to_dict()``, a pymavlink ``pack``) gets the
+    pymavlink message ``cls(*args)``, built on first use, so it stands in for one everywhere.
+    """
+
+    __slots__ = ("cls", "args", "id", "crc_extra", "_msg")
+
+    def __init__(self, cls: type[mavlink.MAVLink_message], *args: Any) -> None:
+        self.cls = cls
+        self.args = args
+        # What the built message's ``id`` would say: the message id, or the field of that name
+        # (BATTERY_STATUS has one, which shadows the message id in pymavlink's objects).
+        self.crc_extra = cls.crc_extra
+        self._msg = None
+        at = _ID_FIELD.get(cls)
+        self.id = cls.id if at is None else args[at] if at < len(args) else self.message().id
+
+    def message(self) -> mavlink.MAVLink_message:
+        """The pymavlink message (built once)."""
+        msg = self._msg
+        if msg is None:
+            msg = self._msg = self.cls(*self.args)
+        return msg
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.message(), name)
+
+    def __repr__(self) -> str:
+        return f"Unbuilt({self.message()!r})"
+
+
+_ID_FIELD = {c: c.fieldnames.index("id") for c in mavlink.mavlink_map.values() if "id" in getattr(c, "fieldnames", ())}
+"""The constructor position of a field called ``id`` (BATTERY_STATUS, RAW_IMU, ...), by message class."""
+
+
+def _wire_of(cls: type) -> Callable[[tuple], tuple] | None:
+    """The wire-order field values (arrays flattened) from ``cls``'s constructor arguments, or None
+    if ``cls`` is not framed here (see ``_packer_of``)."""
+    if _packer_of(cls) is None:
+        return None
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    names = [p.name for p in params]
+    if sorted(names) != sorted(cls.ordered_fieldnames):
+        return None
+    defaults = tuple(p.default for p in params)
+    order = [names.index(n) for n in cls.ordered_fieldnames]
+    lengths = [n for n in cls.array_lengths]  # aligned with ordered_fieldnames
+    count = len(names)
+    if not any(lengths):
+        get = operator.itemgetter(*order)
+        if count == 1:
+            return lambda args: (args + defaults[len(args):])[:1]
+        return lambda args: get(args if len(args) == count else args + defaults[len(args):])
+
+    def flat(args: tuple) -> tuple:
+        if len(args) != count:
+            args = args + defaults[len(args):]
+        out: list = []
+        for i, n in zip(order, lengths):
+            if n:
+                out.extend(args[i])
+            else:
+                out.append(args[i])
+        return tuple(out)
+
+    return flat
+
+
+_WIRE: dict[type, tuple[Framer, Callable[[tuple], tuple]] | None] = {}
+
+
 def pack(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
     """``msg.pack(mav)``, bit for bit, framed here for an unsigned MAVLink 2 encoder (~3 us, not ~8).
 
@@ -107,6 +184,8 @@ def pack(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
     not read back.
     """
     cls = type(msg)
+    if cls is Unbuilt:
+        return _pack_unbuilt(msg, mav)
     try:
         packer = _PACKERS[cls]
     except KeyError:
@@ -115,6 +194,19 @@ def pack(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
         return msg.pack(mav)
     framer, values = packer
     return framer.frame(mav.seq, mav.srcSystem, mav.srcComponent, *values(msg))
+
+
+def _pack_unbuilt(msg: Unbuilt, mav: mavlink.MAVLink) -> bytes:
+    cls = msg.cls
+    try:
+        wire = _WIRE[cls]
+    except KeyError:
+        fields = _wire_of(cls)
+        wire = _WIRE[cls] = None if fields is None else (Framer(cls), fields)
+    if wire is None or mav.signing.sign_outgoing or mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+        return msg.message().pack(mav)
+    framer, fields = wire
+    return framer.frame(mav.seq, mav.srcSystem, mav.srcComponent, *fields(msg.args))
 
 
 def _packer_of(cls: type) -> _Packer | None:
@@ -163,4 +255,4 @@ def unpack_payload(data, start: int, length: int, unpacker: struct.Struct) -> tu
     return unpacker.unpack(bytes(data[start : start + length]) + bytes(size - length))
 
 
-__all__ = ["CRC_EXTRA", "Framer", "crc16", "frame_in_place", "frame_ok", "pack", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]
+__all__ = ["CRC_EXTRA", "Framer", "Unbuilt", "crc16", "frame_in_place", "frame_ok", "pack", "resequence", "unpack_payload", "x25_accumulate", "mavlink"]

@@ -13,14 +13,13 @@ import numpy as np
 from numba import njit
 
 from autopilot.control.control_step import ControlStep, StepResult, step_kernel
-from autopilot.control.integrated_pd import check_dt
 from autopilot.trajectory.jounce import Leg, leg_motion
 
 
 @njit(cache=True, error_model="numpy")
-def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d, gains, veh, state, out, w):
-    pos, vel, acc = leg_motion(t, t0, table, geom, two, three)
-    return step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w)
+def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, two, three, psi_d, memory, work, w):
+    pos, vel, acc = leg_motion(t, t0, table, two, three)
+    return step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, memory, work, w)
 
 
 def step_on_leg(control: ControlStep, dt: float, xi, xi_dot, xi_ddot, eta, nu, t: float, leg: Leg,
@@ -29,9 +28,7 @@ def step_on_leg(control: ControlStep, dt: float, xi, xi_dot, xi_ddot, eta, nu, t
     if t >= leg.t_end:  # at rest at its end: Leg.motion's constant reference, no profile to evaluate
         pos, vel, acc = leg.motion(t)
         return control(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d)
-    check_dt(dt)
-    pd = control.pd
     w = np.empty(4)
-    t0, table, geom, two, three = leg.kernel_args
-    return control.outcome(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, geom, two, three, psi_d,
-                                        pd.packed_gains, control.vehicle, pd.state, control.out, w), w)  # fmt: skip
+    t0, table, two, three = leg.kernel_args
+    return control.outcome(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, two, three, psi_d,
+                                        control.pd.memory, control.work, w), w, dt)  # fmt: skip

@@ -31,6 +31,7 @@ from autopilot.estimation.estimate import Estimate
 from autopilot.events import MAV_SEVERITY_INFO, ArmedChanged, EventQueue, LandedChanged, ModeChanged, StatusText
 from autopilot.navigator.mission import MissionState
 from autopilot.navigator.navigator import Navigator
+from autopilot.tasks import Land
 from quadcore.frames import model_from_ned, wrap_pi
 
 if TYPE_CHECKING:
@@ -40,6 +41,10 @@ TAKEOFF_MIN_ALT = 0.2
 """Lowest take-off altitude accepted, m above home."""
 REPOSITION_MIN_ALT = 0.5
 """Lowest reposition target accepted, m above home."""
+
+
+_TAKEOFF = FlightMode.TAKEOFF
+"""FlightMode.TAKEOFF, looked up once (an enum member's lookup on its class costs more than the test)."""
 
 
 def _no_objection() -> str:
@@ -97,12 +102,17 @@ class Commander:
                 nav.psi_hold = est.eta[2]  # on the ground the yaw to keep is the vehicle's own
             return
         # _failsafe_inputs, spelled out: armed, so flying is having a task.
-        inputs = FailsafeInputs(est, wall_time, status.mode, status.landed_state, nav.task is not None, self.settings)
-        decisions = self.failsafes.check(inputs)
+        task = nav.task
+        decisions = self.failsafes.check(FailsafeInputs(est, wall_time, status.mode, status.landed_state,
+                                                        task is not None, self.settings))  # fmt: skip
         if decisions:
             self._carry_out(decisions)
-        self._update_landed_state(est)
-        task = nav.task
+            task = nav.task
+        # The landed state: a landing is the task being a Land (Navigator.landing, without the property's call).
+        new = detect_landed_state(est.xi.item(2), task is not None, isinstance(task, Land), status.mode is _TAKEOFF)
+        if new is not status.landed_state:
+            status.landed_state = new
+            self._events.emit(LandedChanged(new))
         if task is not None and task.update(est):
             self._task_done(est)
 
@@ -115,13 +125,6 @@ class Commander:
                                  s.disarm_land_delay, s.disarm_preflight_delay)  # fmt: skip
         if why:
             self._disarm(why)
-
-    def _update_landed_state(self, est: Estimate) -> None:
-        nav = self.navigator
-        new = detect_landed_state(est.xi[2], nav.task is not None, nav.landing, self.status.mode is FlightMode.TAKEOFF)
-        if new is not self.status.landed_state:
-            self.status.landed_state = new
-            self._events.emit(LandedChanged(new))
 
     def _task_done(self, est: Estimate) -> None:
         if self.navigator.landing:

@@ -119,6 +119,10 @@ class FailsafeRegistry:
         return decisions
 
 
+_OFFBOARD = FlightMode.OFFBOARD
+"""Looked up once: OffboardLoss.check tests it every armed step."""
+
+
 class OffboardLoss:
     """Offboard setpoints lost (COM_OF_LOSS_T): leave offboard and hold."""
 
@@ -128,7 +132,7 @@ class OffboardLoss:
         self.setpoints = setpoints
 
     def check(self, inputs: FailsafeInputs) -> Decision | None:
-        if inputs.mode is not FlightMode.OFFBOARD:
+        if inputs.mode is not _OFFBOARD:
             return None
         # At a high speed-up a live stream looks sparse in sim time: also require wall-clock silence.
         if not self.setpoints.stale(inputs.est.t, inputs.wall_time, inputs.settings.offboard_loss_timeout):

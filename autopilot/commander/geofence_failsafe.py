@@ -116,6 +116,7 @@ class GeofenceFailsafe:
         self.last_breach: Breach | None = None
         """The breach last acted on or announced."""
         self._acted = False
+        self._active = False
 
     # ---------------------------------------------------------- configuration
 
@@ -143,6 +144,8 @@ class GeofenceFailsafe:
 
     def _localize(self) -> None:
         self.local = None if self._home is None else self._fence.localize(self._home, self.settings)
+        self._active = self.local is not None and self.local.active
+        """There is a fence to check (worked out here, not on every step)."""
         self._acted = False
 
     def mission_refusal(self, mission: Mission | None) -> str:
@@ -153,7 +156,7 @@ class GeofenceFailsafe:
 
     def check(self, inputs: FailsafeInputs) -> Decision | None:
         fence = self.local
-        if fence is None or not fence.active or not inputs.flying:
+        if not self._active or not inputs.flying:
             self.breached = False
             self._acted = False
             return None

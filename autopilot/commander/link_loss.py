@@ -146,6 +146,15 @@ def _never_finished() -> bool:
     return False
 
 
+def quiet(state: LinkLossState, sim_now: float, timeout: float) -> bool:
+    """``evaluate`` at simulator time ``sim_now``, s, would return ``(state, None)``: no ground station
+    yet, or the link is up and its last HEARTBEAT no older than ``timeout`` s in simulated time (the
+    wall clock is not asked then). The test of every armed step while the link is up."""
+    if not state.seen:
+        return True
+    return not state.lost and state.last_sim <= sim_now and not sim_now - state.last_sim > timeout
+
+
 def evaluate(state: LinkLossState, wall_now: float | None, sim_now: float, params: LinkLossParams, mode: FlightMode,
              flying: bool, mission_finished: Callable[[], bool] = _never_finished,
              ) -> tuple[LinkLossState, Decision | None]:  # fmt: skip
@@ -154,7 +163,7 @@ def evaluate(state: LinkLossState, wall_now: float | None, sim_now: float, param
 
     ``mission_finished`` answers whether the mission has been flown to its end; it is asked only
     when a lost link's action is being decided in Mission mode (not on the steps with the link up)."""
-    if not state.seen:
+    if quiet(state, sim_now, params.timeout):
         return state, None
     if sim_now < state.last_sim:
         state = replace(state, last_sim=sim_now)  # the simulator restarted: count from its new clock
@@ -212,6 +221,10 @@ class LinkLoss:
         return regained
 
     def check(self, inputs: FailsafeInputs) -> Decision | None:
-        self.state, decision = evaluate(self.state, inputs.wall_time, sim_seconds(inputs.est), self.params,
-                                        inputs.mode, inputs.flying, self._mission_finished)  # fmt: skip
+        est = inputs.est
+        sim_now = est.t if est.t_us is None else est.t_us / 1e6  # sim_seconds(est), without the call
+        if quiet(self.state, sim_now, self.params.timeout):
+            return None  # evaluate's answer on every step with the link up, without its call
+        self.state, decision = evaluate(self.state, inputs.wall_time, sim_now, self.params, inputs.mode,
+                                        inputs.flying, self._mission_finished)  # fmt: skip
         return decision

@@ -20,6 +20,7 @@ from numba import njit
 
 from autopilot.control.allocation import allocate_one
 from autopilot.control.integrated_pd import (
+    GAINS_SIZE,
     NONFINITE_D,
     O_T,
     O_TAU,
@@ -28,6 +29,7 @@ from autopilot.control.integrated_pd import (
     V_K,
     V_L,
     V_WMAX,
+    VEHICLE_SIZE,
     IntegratedPD,
     check_dt,
     integrated_pd_update,
@@ -36,6 +38,8 @@ from autopilot.control.integrated_pd import (
 
 NONFINITE_ALLOCATION = 2
 """Return code of ``step_kernel``: the thrust or a torque is not finite (no allocation made)."""
+BAD_DT = 3
+"""Return code of ``step_kernel``: dt is not a positive number of seconds (nothing done; ``check_dt``'s error)."""
 
 
 class StepResult(NamedTuple):
@@ -66,9 +70,16 @@ def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple
 
 
 @njit(cache=True, error_model="numpy")
-def step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, gains, veh, state, out, w):
+def step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, memory, work, w):
     """Eq. 4 -> integrated PD -> Eq. 24, the rotor speeds into ``w``: (code, T, T_requested, saturated,
-    yaw_scale, roll_pitch_scale, thrust_clipped); code 0, NONFINITE_D or NONFINITE_ALLOCATION."""
+    yaw_scale, roll_pitch_scale, thrust_clipped); code 0, BAD_DT, NONFINITE_D or NONFINITE_ALLOCATION.
+
+    ``memory`` is ``IntegratedPD.memory`` (gains, state), ``work`` is ``ControlStep.work`` (vehicle, out):
+    two array arguments for four, since a compiled call pays per array."""
+    if not (dt > 0.0 and math.isfinite(dt)):  # check_dt's test, before anything changes
+        return BAD_DT, 0.0, 0.0, True, 0.0, 0.0, True
+    gains, state = memory[:GAINS_SIZE], memory[GAINS_SIZE:]
+    veh, out = work[:VEHICLE_SIZE], work[VEHICLE_SIZE:]
     dphi, dtheta, dpsi = euler_rates(eta[0], eta[1], nu[0], nu[1], nu[2])  # Eq. 4
     code = integrated_pd_update(dt, xi, xi_dot, xi_ddot, eta, dphi, dtheta, dpsi, pos, vel, acc, psi_d, 0.0,
                                 gains, veh, state, out)  # fmt: skip
@@ -87,10 +98,13 @@ class ControlStep:
 
     def __init__(self, pd: IntegratedPD, vehicle: np.ndarray):
         self.pd = pd
-        self.vehicle = vehicle
-        """``integrated_pd.pack_vehicle`` of the vehicle model the autopilot believes."""
-        self.out = np.empty(OUT_SIZE)
-        """The compiled step's scratch output (the PD's command, for the error messages)."""
+        self.work = np.empty(VEHICLE_SIZE + OUT_SIZE)
+        """The vehicle, then the compiled step's scratch output, in one array (``step_kernel``'s ``work``)."""
+        self.vehicle = self.work[:VEHICLE_SIZE]
+        """``integrated_pd.pack_vehicle`` of the vehicle model the autopilot believes (a view of ``work``)."""
+        self.vehicle[:] = vehicle
+        self.out = self.work[VEHICLE_SIZE:]
+        """The compiled step's scratch output (the PD's command, for the error messages; a view of ``work``)."""
 
     def __call__(self, dt: float, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d: float) -> StepResult:
         """One step of dt seconds: the estimate (m, m/s, m/s^2, rad, body rates rad/s) and the reference
@@ -99,19 +113,20 @@ class ControlStep:
         Raises ValueError as ``IntegratedPD.update`` (bad dt, non-finite command) and ``allocate``
         (non-finite thrust or torques) do.
         """
-        check_dt(dt)
-        pd = self.pd
         w = np.empty(4)
-        return self.outcome(step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, pd.packed_gains,
-                                  self.vehicle, pd.state, self.out, w), w)  # fmt: skip
+        return self.outcome(step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, self.pd.memory,
+                                        self.work, w), w, dt)  # fmt: skip
 
-    def outcome(self, result: tuple, w: np.ndarray) -> StepResult:
-        """The compiled step's (code, T, ...) as a StepResult, or the ValueError its code stands for."""
-        code, *rest = result
+    def outcome(self, result: tuple, w: np.ndarray, dt: float) -> StepResult:
+        """The compiled step's (code, T, ...) of a step of dt seconds as a StepResult, or the ValueError
+        its code stands for."""
+        code, T, T_requested, saturated, yaw_scale, roll_pitch_scale, thrust_clipped = result
         if code:
             out = self.out
+            if code == BAD_DT:
+                check_dt(dt)
             if code == NONFINITE_D:
                 raise nonfinite_d_error(out)
             tau = out[O_TAU : O_TAU + 3]
-            raise ValueError(f"allocate: thrust and torques must be finite, got T = {rest[1]!r}, tau = {tau!r}")
-        return tuple.__new__(StepResult, (w, *rest))
+            raise ValueError(f"allocate: thrust and torques must be finite, got T = {T_requested!r}, tau = {tau!r}")
+        return tuple.__new__(StepResult, (w, T, T_requested, saturated, yaw_scale, roll_pitch_scale, thrust_clipped))

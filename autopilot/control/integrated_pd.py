@@ -151,6 +151,8 @@ VEHICLE_SIZE = 12
 # there is a previous command (1.0) or not (0.0: the first update after ``reset``).
 S_INT, S_ATT_INT, S_PREV, S_HAS_PREV = 0, 3, 5, 7
 STATE_SIZE = 8
+# of ``IntegratedPD.memory``: the packed gains, then the state.
+MEMORY_SIZE = GAINS_SIZE + STATE_SIZE
 # of the update's output array:
 O_T, O_TAU, O_PHI_C, O_THETA_C, O_D, O_PHI_C_DOT, O_THETA_C_DOT = 0, 1, 4, 5, 6, 9, 10
 OUT_SIZE = 11
@@ -252,9 +254,14 @@ class IntegratedPD:
     (for the angle-rate command) and the position-error integral."""
 
     def __init__(self, gains: IntegratedPDGains = IntegratedPDGains()):
+        self.memory = np.zeros(MEMORY_SIZE)
+        """The packed gains, then the state, in one array: what a compiled step reads and advances
+        (one array argument, not two: a compiled call pays per array)."""
+        self.packed_gains = self.memory[:GAINS_SIZE]
+        """The gains as ``integrated_pd_update`` reads them (a view of ``memory``)."""
+        self.state = self.memory[GAINS_SIZE:]
+        """The controller's memory (layout: the S_* indices; a view of ``memory``), advanced in place by every update."""
         self.gains = gains
-        self.state = np.zeros(STATE_SIZE)
-        """The controller's memory (layout: the S_* indices), advanced in place by every update."""
 
     @property
     def gains(self) -> IntegratedPDGains:
@@ -266,8 +273,7 @@ class IntegratedPD:
         if not isinstance(value, IntegratedPDGains):
             raise TypeError(f"gains must be IntegratedPDGains, got {type(value).__name__}")
         self._gains = value
-        self.packed_gains = pack_gains(value)
-        """The gains as ``integrated_pd_update`` reads them."""
+        self.packed_gains[:] = pack_gains(value)
 
     def reset(self) -> None:
         """Forget the integral and the previous commanded angles (e.g. at take-off or a mode change)."""

@@ -46,10 +46,12 @@ def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
 
 # Columns of ``JounceProfile._table``: one row per piece, for the compiled scalar evaluation (``leg_motion``).
 _C_START, _C_AMP, _C_OM, _C_OM2, _C_OM3, _C_J0, _C_A0, _C_V0, _C_P0 = range(9)
+_GEOM_ROW = 8
+"""Row of ``Leg.motion_table`` after the 8 pieces: the leg's unit direction and start (first 6 columns)."""
 
 
 @njit(cache=True, error_model="numpy")
-def leg_motion(t, t0, table, geom, two, three):
+def leg_motion(t, t0, table, two, three):
     """``JounceProfile.at`` + ``Leg.motion``'s projection in one compiled call, bit for bit the same:
     ((x, y, z), (vx, vy, vz), (ax, ay, az)) at time t, s, of a leg starting at t0, s.
 
@@ -57,7 +59,8 @@ def leg_motion(t, t0, table, geom, two, three):
     ``tau**2`` and ``tau**3`` call libm pow; Numba would turn a constant exponent into multiplications
     (x*x*x rounds twice and differs from pow in the last bit), so the exponents come in as run-time
     values (``two``, ``three``) and libm pow is called here too. om**2, om**3 are the table's, from Python.
-    ``geom`` is (unit direction, start), m.
+    ``table`` is the leg's ``Leg.motion_table``: the profile's 8 pieces, then the row ``_GEOM_ROW``
+    (unit direction, start in m): one array argument, not two (a compiled call pays per array).
     """
     tc = t - t0
     if 0.0 > tc:  # max(t - t0, 0.0), as JounceProfile.at clamps (NaN stays NaN)
@@ -81,6 +84,7 @@ def leg_motion(t, t0, table, geom, two, three):
     acc = a0 + j0 * tau + k * (tau - s / om)
     vel = v0 + a0 * tau + j0 * tau2 / 2 + k * (tau2 / 2 + (c - 1.0) / row[_C_OM2])
     pos = row[_C_P0] + v0 * tau + a0 * tau2 / 2 + j0 * tau3 / 6 + k * (tau3 / 6 + (s - om * tau) / row[_C_OM3])
+    geom = table[_GEOM_ROW]
     ux, uy, uz, x0, y0, z0 = geom[0], geom[1], geom[2], geom[3], geom[4], geom[5]
     return (x0 + pos * ux, y0 + pos * uy, z0 + pos * uz), (vel * ux, vel * uy, vel * uz), (acc * ux, acc * uy, acc * uz)
 
@@ -286,8 +290,11 @@ class Leg:
         object.__setattr__(self, "_unit_py", tuple(self._unit.tolist()))  # type: ignore[attr-defined]
         object.__setattr__(self, "_start_py", tuple(start.tolist()))
         object.__setattr__(self, "_end_py", tuple(end.tolist()))
-        object.__setattr__(self, "_geom", np.concatenate((self._unit, start)))  # type: ignore[attr-defined]
-        object.__setattr__(self, "kernel_args", (self.t0, self.profile._table, self._geom, 2.0, 3.0))  # type: ignore[attr-defined]
+        geom = np.zeros((1, self.profile._table.shape[1]))  # type: ignore[attr-defined]
+        geom[0, :6] = np.concatenate((self._unit, start))  # type: ignore[attr-defined]
+        object.__setattr__(self, "motion_table", np.ascontiguousarray(np.vstack((self.profile._table, geom))))  # type: ignore[attr-defined]
+        """The profile's pieces and the leg's geometry, as ``leg_motion`` reads them (row ``_GEOM_ROW``)."""
+        object.__setattr__(self, "kernel_args", (self.t0, self.motion_table, 2.0, 3.0))  # type: ignore[attr-defined]
         """``leg_motion``'s arguments after t: what a compiled caller needs to evaluate ``motion``."""
         object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
 

@@ -17,8 +17,8 @@ from autopilot.trajectory.jounce import Leg, leg_motion
 
 
 @njit(cache=True, error_model="numpy")
-def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, two, three, psi_d, memory, work, w):
-    pos, vel, acc = leg_motion(t, t0, table, two, three)
+def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, table, psi_d, memory, work, w):
+    pos, vel, acc = leg_motion(t, table)
     return step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, memory, work, w)
 
 
@@ -29,6 +29,5 @@ def step_on_leg(control: ControlStep, dt: float, xi, xi_dot, xi_ddot, eta, nu, t
         pos, vel, acc = leg.motion(t)
         return control(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d)
     w = np.empty(4)
-    t0, table, two, three = leg.kernel_args
-    return control.outcome(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, t0, table, two, three, psi_d,
+    return control.outcome(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, leg.motion_table, psi_d,
                                         control.pd.memory, control.work, w), w, dt)  # fmt: skip

@@ -27,9 +27,14 @@ def detect_landed_state(altitude: float, has_task: bool, landing: bool, taking_o
     detected by the land task (``autopilot.tasks.land``), which ends the task.
     """
     if landing:
-        return LandedState.LANDING
+        return _LANDING
     if altitude > IN_AIR_ALT:
-        return LandedState.TAKEOFF if taking_off else LandedState.IN_AIR
+        return _TAKEOFF if taking_off else _IN_AIR
     if has_task:
-        return LandedState.TAKEOFF
-    return LandedState.ON_GROUND
+        return _TAKEOFF
+    return _ON_GROUND
+
+
+# The members, looked up once: detect_landed_state runs every armed control step, and an enum
+# member's lookup on its class costs more than the tests.
+_ON_GROUND, _IN_AIR, _TAKEOFF, _LANDING = LandedState.ON_GROUND, LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING

@@ -53,27 +53,27 @@ class AllocationOutcome(Protocol):
     thrust_clipped: bool
 
 
-def _new_state(fields: tuple) -> SaturationState:
-    """SaturationState(*fields) without the NamedTuple constructor's argument handling (made every step)."""
-    return tuple.__new__(SaturationState, fields)
-
-
 def track_saturation(state: SaturationState, t: float, alloc: AllocationOutcome, flying: bool) -> tuple[SaturationState, StatusText | None]:
     """The monitor after the allocation of the step at flight time t, s, and the warning to give, if any.
 
     ``flying``: the vehicle is in the air or taking off (landed state IN_AIR or TAKEOFF).
     """
-    count = state.count + 1 if alloc.saturated else state.count
-    last = state.t_last
+    # Every control step: tuples built without the NamedTuple constructor's argument handling.
+    count, level, last, told_at = state
+    saturated = alloc.saturated
+    if saturated:
+        count += 1
     if last is None or not 0.0 < t - last <= MAX_GAP_S:
         # The first step after arming, or after a gap: start afresh.
-        return _new_state((count, 0.0, t, state.told_at)), None
-    thrust_short = alloc.thrust_clipped and alloc.T_requested > alloc.T  # more thrust asked than exists
-    counts = alloc.saturated and (flying or thrust_short)
-    a = min(1.0, (t - last) / SATURATION_TAU_S)
-    level = state.level + a * (float(counts) - state.level)
-    state = _new_state((count, level, t, state.told_at))
-    if level < SATURATION_SHARE or t - state.told_at < WARNING_INTERVAL_S:
+        return tuple.__new__(SaturationState, (count, 0.0, t, told_at)), None
+    # More thrust asked than exists counts on the ground and while landing too.
+    counts = saturated and (flying or (alloc.thrust_clipped and alloc.T_requested > alloc.T))
+    a = (t - last) / SATURATION_TAU_S
+    if not a < 1.0:
+        a = 1.0  # min(1.0, a)
+    level = level + a * ((1.0 if counts else 0.0) - level)
+    state = tuple.__new__(SaturationState, (count, level, t, told_at))
+    if level < SATURATION_SHARE or t - told_at < WARNING_INTERVAL_S:
         return state, None
     # ERRATA: the paper's missing "best feasible torques": say which demand was given up.
     given_up = "thrust" if alloc.thrust_clipped else ("roll/pitch" if alloc.roll_pitch_scale < 1.0 else "yaw")

@@ -28,18 +28,23 @@ class Land:
         self.psi = psi
         self._still_since: float | None = None
 
-    def reference(self, t: float) -> Reference:
+    def _z_ref(self, t: float) -> float:
         # Aim a little below the ground so that thrust keeps falling through touchdown.
-        z = max(self.z0 - self.speed * (t - self.t0), -0.5)
+        return max(self.z0 - self.speed * (t - self.t0), -0.5)
+
+    def reference(self, t: float) -> Reference:
+        z = self._z_ref(t)
         vz = -self.speed if z > -0.5 else 0.0
-        return Reference((float(self.xy[0]), float(self.xy[1]), z), (0.0, 0.0, vz), ZERO, self.psi)
+        x, y = self.xy.tolist()
+        return Reference((x, y, z), (0.0, 0.0, vz), ZERO, self.psi)
 
     def update(self, est: Estimate) -> bool:
-        z_ref = self.reference(est.t).pos[2]
+        z_ref = self._z_ref(est.t)
+        z = est.xi.item(2)
         v = est.xi_dot
         low = (
-            est.xi[2] <= self.TOUCHDOWN_ALT
-            and z_ref <= est.xi[2] - self.TOUCHDOWN_PUSH
+            z <= self.TOUCHDOWN_ALT
+            and z_ref <= z - self.TOUCHDOWN_PUSH
             and abs(float(v[2])) <= self.TOUCHDOWN_VZ
             and float(np.hypot(v[0], v[1])) <= self.TOUCHDOWN_VXY
         )

@@ -47,22 +47,25 @@ def _half_sine_integrals(tau, A, om, j0, a0, v0, p0, sin=np.sin, cos=np.cos):
 # Columns of ``JounceProfile._table``: one row per piece, for the compiled scalar evaluation (``leg_motion``).
 _C_START, _C_AMP, _C_OM, _C_OM2, _C_OM3, _C_J0, _C_A0, _C_V0, _C_P0 = range(9)
 _GEOM_ROW = 8
-"""Row of ``Leg.motion_table`` after the 8 pieces: the leg's unit direction and start (first 6 columns)."""
+"""Row of ``Leg.motion_table`` after the 8 pieces: the leg's unit direction and start (columns 0-5),
+its start time t0 and the exponents 2 and 3 (``_G_T0``, ``_G_TWO``, ``_G_THREE``)."""
+_G_T0, _G_TWO, _G_THREE = 6, 7, 8
 
 
 @njit(cache=True, error_model="numpy")
-def leg_motion(t, t0, table, two, three):
+def leg_motion(t, table):
     """``JounceProfile.at`` + ``Leg.motion``'s projection in one compiled call, bit for bit the same:
-    ((x, y, z), (vx, vy, vz), (ax, ay, az)) at time t, s, of a leg starting at t0, s.
+    ((x, y, z), (vx, vy, vz), (ax, ay, az)) at time t, s, of the leg whose ``Leg.motion_table`` is ``table``.
 
     The same operations in the same order as ``_half_sine_integrals`` with math.sin/math.cos. CPython's
     ``tau**2`` and ``tau**3`` call libm pow; Numba would turn a constant exponent into multiplications
-    (x*x*x rounds twice and differs from pow in the last bit), so the exponents come in as run-time
-    values (``two``, ``three``) and libm pow is called here too. om**2, om**3 are the table's, from Python.
-    ``table`` is the leg's ``Leg.motion_table``: the profile's 8 pieces, then the row ``_GEOM_ROW``
-    (unit direction, start in m): one array argument, not two (a compiled call pays per array).
+    (x*x*x rounds twice and differs from pow in the last bit), so the exponents are run-time values
+    (the table's ``_G_TWO``, ``_G_THREE``) and libm pow is called here too. om**2, om**3 are the table's,
+    from Python. ``table``: the profile's 8 pieces, then the row ``_GEOM_ROW`` (unit direction, start in
+    m, t0 in s, the exponents): the leg in one array argument (a compiled call pays per argument).
     """
-    tc = t - t0
+    geom = table[_GEOM_ROW]
+    tc = t - geom[_G_T0]
     if 0.0 > tc:  # max(t - t0, 0.0), as JounceProfile.at clamps (NaN stays NaN)
         tc = 0.0
     # bisect.bisect_right(starts, tc) - 1, clamped to [0, 7]
@@ -80,11 +83,10 @@ def leg_motion(t, t0, table, two, three):
     j0, a0, v0 = row[_C_J0], row[_C_A0], row[_C_V0]
     s, c = math.sin(om * tau), math.cos(om * tau)
     k = A / om
-    tau2, tau3 = tau**two, tau**three
+    tau2, tau3 = tau ** geom[_G_TWO], tau ** geom[_G_THREE]
     acc = a0 + j0 * tau + k * (tau - s / om)
     vel = v0 + a0 * tau + j0 * tau2 / 2 + k * (tau2 / 2 + (c - 1.0) / row[_C_OM2])
     pos = row[_C_P0] + v0 * tau + a0 * tau2 / 2 + j0 * tau3 / 6 + k * (tau3 / 6 + (s - om * tau) / row[_C_OM3])
-    geom = table[_GEOM_ROW]
     ux, uy, uz, x0, y0, z0 = geom[0], geom[1], geom[2], geom[3], geom[4], geom[5]
     return (x0 + pos * ux, y0 + pos * uy, z0 + pos * uz), (vel * ux, vel * uy, vel * uz), (acc * ux, acc * uy, acc * uz)
 
@@ -292,10 +294,9 @@ class Leg:
         object.__setattr__(self, "_end_py", tuple(end.tolist()))
         geom = np.zeros((1, self.profile._table.shape[1]))  # type: ignore[attr-defined]
         geom[0, :6] = np.concatenate((self._unit, start))  # type: ignore[attr-defined]
+        geom[0, _G_T0], geom[0, _G_TWO], geom[0, _G_THREE] = self.t0, 2.0, 3.0
         object.__setattr__(self, "motion_table", np.ascontiguousarray(np.vstack((self.profile._table, geom))))  # type: ignore[attr-defined]
         """The profile's pieces and the leg's geometry, as ``leg_motion`` reads them (row ``_GEOM_ROW``)."""
-        object.__setattr__(self, "kernel_args", (self.t0, self.motion_table, 2.0, 3.0))  # type: ignore[attr-defined]
-        """``leg_motion``'s arguments after t: what a compiled caller needs to evaluate ``motion``."""
         object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
 
     @classmethod
@@ -339,7 +340,7 @@ class Leg:
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         # JounceProfile.at and the projection along the leg, compiled (the same values as in Python).
-        return leg_motion(t, *self.kernel_args)  # type: ignore[attr-defined]
+        return leg_motion(t, self.motion_table)  # type: ignore[attr-defined]
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, vel, acc, jerk, snap), each (N, 3), at the times t (N,), clamped like ``reference``."""

@@ -118,25 +118,26 @@ class FlightController:
         """One control step at est.t; returns the rotor-speed commands, rad/s."""
         est, dt = self.clock.on_step(est)
         self.commander.update(est, wall_time)
-        if not self.status.armed:
+        status = self.status
+        if not status.armed:
             return np.zeros(4)
-        if self.navigator.task is None:
+        task = self.navigator.task
+        if task is None:
             self.commander.ground_idle(est, wall_time)
             return np.full(4, self.settings.idle_speed)
-        task = self.navigator.task
+        t = est.t
         if type(task) is Goto:
             # navigator.reference(t) is the leg's motion at t here: evaluated inside the compiled step.
-            alloc = step_on_leg(self._control, dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, est.t, task.leg,
-                                task.psi)  # fmt: skip
-            self._ref_leg = (task.leg, est.t)
+            leg = task.leg
+            alloc = step_on_leg(self._control, dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, t, leg, task.psi)
+            self._ref_leg = (leg, t)
         else:
-            ref = self.navigator.reference(est.t)
+            ref = self.navigator.reference(t)
             alloc = self._control(dt, est.xi, est.xi_dot, est.xi_ddot, est.eta, est.nu, ref.pos, ref.vel, ref.acc,
                                   ref.psi)  # fmt: skip
             self._ref_pos = ref.pos
             self._ref_leg = None
-        flying = self.status.landed_state in _FLYING
-        self._saturation, warning = track_saturation(self._saturation, est.t, alloc, flying)
+        self._saturation, warning = track_saturation(self._saturation, t, alloc, status.landed_state in _FLYING)
         if warning is not None:
             self.events.emit(warning)
         return alloc.w

@@ -29,5 +29,8 @@ def step_on_leg(control: ControlStep, dt: float, xi, xi_dot, xi_ddot, eta, nu, t
         pos, vel, acc = leg.motion(t)
         return control(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d)
     w = np.empty(4)
-    return control.outcome(_step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, leg.motion_table, psi_d,
-                                        control.pd.memory, control.work, w), w, dt)  # fmt: skip
+    result = _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, leg.motion_table, psi_d, control.pd.memory,
+                          control.work, w)  # fmt: skip
+    if result[0]:
+        control.fail(result, dt)
+    return tuple.__new__(StepResult, (w, *result[1:]))

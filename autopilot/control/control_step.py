@@ -114,19 +114,18 @@ class ControlStep:
         (non-finite thrust or torques) do.
         """
         w = np.empty(4)
-        return self.outcome(step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, self.pd.memory,
-                                        self.work, w), w, dt)  # fmt: skip
+        result = step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, self.pd.memory, self.work, w)
+        if result[0]:
+            self.fail(result, dt)
+        return tuple.__new__(StepResult, (w, *result[1:]))
 
-    def outcome(self, result: tuple, w: np.ndarray, dt: float) -> StepResult:
-        """The compiled step's (code, T, ...) of a step of dt seconds as a StepResult, or the ValueError
-        its code stands for."""
-        code, T, T_requested, saturated, yaw_scale, roll_pitch_scale, thrust_clipped = result
-        if code:
-            out = self.out
-            if code == BAD_DT:
-                check_dt(dt)
-            if code == NONFINITE_D:
-                raise nonfinite_d_error(out)
-            tau = out[O_TAU : O_TAU + 3]
-            raise ValueError(f"allocate: thrust and torques must be finite, got T = {T_requested!r}, tau = {tau!r}")
-        return tuple.__new__(StepResult, (w, T, T_requested, saturated, yaw_scale, roll_pitch_scale, thrust_clipped))
+    def fail(self, result: tuple, dt: float) -> None:
+        """Raise the ValueError the compiled step's code (``result[0]``, not 0) stands for, for a step of dt s."""
+        code, _, T_requested, *_ = result
+        out = self.out
+        if code == BAD_DT:
+            check_dt(dt)
+        if code == NONFINITE_D:
+            raise nonfinite_d_error(out)
+        tau = out[O_TAU : O_TAU + 3]
+        raise ValueError(f"allocate: thrust and torques must be finite, got T = {T_requested!r}, tau = {tau!r}")

@@ -297,7 +297,8 @@ class Leg:
         geom[0, _G_T0], geom[0, _G_TWO], geom[0, _G_THREE] = self.t0, 2.0, 3.0
         object.__setattr__(self, "motion_table", np.ascontiguousarray(np.vstack((self.profile._table, geom))))  # type: ignore[attr-defined]
         """The profile's pieces and the leg's geometry, as ``leg_motion`` reads them (row ``_GEOM_ROW``)."""
-        object.__setattr__(self, "_t_end", self.t0 + self.profile.duration)  # read every control step
+        object.__setattr__(self, "t_end", self.t0 + self.profile.duration)
+        """Time at which the leg is complete, s (an attribute, not a property: read every control step)."""
 
     @classmethod
     def plan(cls, start, end, t0: float, v_max: float, a_max: float, j_max: float | None = None) -> "Leg":
@@ -312,11 +313,6 @@ class Leg:
     def duration(self) -> float:
         """Time from t0 to rest at the end, s."""
         return self.profile.duration
-
-    @property
-    def t_end(self) -> float:
-        """Time at which the leg is complete, s."""
-        return self._t_end  # type: ignore[attr-defined]
 
     @property
     def direction(self) -> np.ndarray:
@@ -336,7 +332,7 @@ class Leg:
     def motion(self, t: float) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
         """(pos, vel, acc) at time t as plain float 3-tuples: ``reference`` without arrays, for a 250 Hz loop."""
         t = float(t)
-        if t >= self._t_end:  # type: ignore[attr-defined]
+        if t >= self.t_end:  # type: ignore[attr-defined]
             end = self._end_py  # type: ignore[attr-defined]
             return end, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
         # JounceProfile.at and the projection along the leg, compiled (the same values as in Python).

@@ -16,6 +16,10 @@ from autopilot.control.control_step import ControlStep, StepResult, step_kernel
 from autopilot.trajectory.jounce import Leg, leg_motion
 
 
+_new_tuple = tuple.__new__
+"""A NamedTuple from all its fields, without its constructor's argument handling (every control step)."""
+
+
 @njit(cache=True, error_model="numpy")
 def _step_on_leg(dt, xi, xi_dot, xi_ddot, eta, nu, t, table, psi_d, memory, work, w):
     pos, vel, acc = leg_motion(t, table)
@@ -33,4 +37,4 @@ def step_on_leg(control: ControlStep, dt: float, xi, xi_dot, xi_ddot, eta, nu, t
                           control.work, w)  # fmt: skip
     if result[0]:
         control.fail(result, dt)
-    return tuple.__new__(StepResult, (w, *result[1:]))
+    return _new_tuple(StepResult, (w, *result[1:]))

@@ -43,8 +43,9 @@ REPOSITION_MIN_ALT = 0.5
 """Lowest reposition target accepted, m above home."""
 
 
-_TAKEOFF = FlightMode.TAKEOFF
-"""FlightMode.TAKEOFF, looked up once (an enum member's lookup on its class costs more than the test)."""
+_TAKEOFF, _ON_GROUND = FlightMode.TAKEOFF, LandedState.ON_GROUND
+"""Looked up once: an enum member's lookup on its class costs more than the test (every control step)."""
+_new_tuple = tuple.__new__
 
 
 def _no_objection() -> str:
@@ -98,13 +99,14 @@ class Commander:
         status = self.status
         nav = self.navigator
         if not status.armed:
-            if status.landed_state is LandedState.ON_GROUND:
+            if status.landed_state is _ON_GROUND:
                 nav.psi_hold = est.eta[2]  # on the ground the yaw to keep is the vehicle's own
             return
-        # _failsafe_inputs, spelled out: armed, so flying is having a task.
+        # _failsafe_inputs, spelled out (armed, so flying is having a task), without the NamedTuple
+        # constructor's argument handling: every field is given.
         task = nav.task
-        decisions = self.failsafes.check(FailsafeInputs(est, wall_time, status.mode, status.landed_state,
-                                                        task is not None, self.settings))  # fmt: skip
+        decisions = self.failsafes.check(_new_tuple(FailsafeInputs, (est, wall_time, status.mode, status.landed_state,
+                                                                     task is not None, self.settings)))  # fmt: skip
         if decisions:
             self._carry_out(decisions)
             task = nav.task

@@ -14,6 +14,10 @@ FIRST_STEP_S = 0.004
 """The control step, s, assumed for the very first step (there is no previous one)."""
 
 
+_new_tuple = tuple.__new__
+"""A NamedTuple from all its fields, without its constructor's argument handling (every control step)."""
+
+
 class FlightClock:
     """Flight time, and the control step's dt, from the estimates' simulated microseconds."""
 
@@ -35,7 +39,7 @@ class FlightClock:
                 epoch = self._epoch_us = t_us
             t = (t_us - epoch) * 1e-6
             # est._replace(t=t) without its keyword machinery (this runs every control step).
-            est = tuple.__new__(type(est), (t, *est[1:]))
+            est = _new_tuple(type(est), (t, *est[1:]))
         else:
             t = est.t
         t_prev = self._t_prev

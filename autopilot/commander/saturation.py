@@ -26,6 +26,10 @@ MAX_GAP_S = 0.1
 """A longer time between two steps, s, (or a first step) starts the low-pass afresh."""
 
 
+_new_tuple = tuple.__new__
+"""A NamedTuple from all its fields, without its constructor's argument handling (every control step)."""
+
+
 class SaturationState(NamedTuple):
     """What the monitor remembers between control steps (immutable; a NamedTuple: one is made every step)."""
 
@@ -65,14 +69,14 @@ def track_saturation(state: SaturationState, t: float, alloc: AllocationOutcome,
         count += 1
     if last is None or not 0.0 < t - last <= MAX_GAP_S:
         # The first step after arming, or after a gap: start afresh.
-        return tuple.__new__(SaturationState, (count, 0.0, t, told_at)), None
+        return _new_tuple(SaturationState, (count, 0.0, t, told_at)), None
     # More thrust asked than exists counts on the ground and while landing too.
     counts = saturated and (flying or (alloc.thrust_clipped and alloc.T_requested > alloc.T))
     a = (t - last) / SATURATION_TAU_S
     if not a < 1.0:
         a = 1.0  # min(1.0, a)
     level = level + a * ((1.0 if counts else 0.0) - level)
-    state = tuple.__new__(SaturationState, (count, level, t, told_at))
+    state = _new_tuple(SaturationState, (count, level, t, told_at))
     if level < SATURATION_SHARE or t - told_at < WARNING_INTERVAL_S:
         return state, None
     # ERRATA: the paper's missing "best feasible torques": say which demand was given up.

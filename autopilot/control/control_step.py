@@ -42,6 +42,10 @@ BAD_DT = 3
 """Return code of ``step_kernel``: dt is not a positive number of seconds (nothing done; ``check_dt``'s error)."""
 
 
+_new_tuple = tuple.__new__
+"""A NamedTuple from all its fields, without its constructor's argument handling (every control step)."""
+
+
 class StepResult(NamedTuple):
     """One control step's rotor command and how feasible the controller's request was (``Allocation``'s
     fields the flight step uses; a NamedTuple: one is made every control step)."""
@@ -117,7 +121,7 @@ class ControlStep:
         result = step_kernel(dt, xi, xi_dot, xi_ddot, eta, nu, pos, vel, acc, psi_d, self.pd.memory, self.work, w)
         if result[0]:
             self.fail(result, dt)
-        return tuple.__new__(StepResult, (w, *result[1:]))
+        return _new_tuple(StepResult, (w, *result[1:]))
 
     def fail(self, result: tuple, dt: float) -> None:
         """Raise the ValueError the compiled step's code (``result[0]``, not 0) stands for, for a step of dt s."""

@@ -117,6 +117,7 @@ class GeofenceFailsafe:
         """The breach last acted on or announced."""
         self._acted = False
         self._active = False
+        """There is a fence to check: ``local`` is set and active (worked out when it changes, not every step)."""
 
     # ---------------------------------------------------------- configuration
 
@@ -145,7 +146,6 @@ class GeofenceFailsafe:
     def _localize(self) -> None:
         self.local = None if self._home is None else self._fence.localize(self._home, self.settings)
         self._active = self.local is not None and self.local.active
-        """There is a fence to check (worked out here, not on every step)."""
         self._acted = False
 
     def mission_refusal(self, mission: Mission | None) -> str:

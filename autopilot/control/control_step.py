@@ -128,7 +128,7 @@ class ControlStep:
         code, _, T_requested, *_ = result
         out = self.out
         if code == BAD_DT:
-            check_dt(dt)
+            check_dt(dt)  # raises: the kernel's test is check_dt's
         if code == NONFINITE_D:
             raise nonfinite_d_error(out)
         tau = out[O_TAU : O_TAU + 3]

@@ -260,7 +260,7 @@ class IntegratedPD:
         self.packed_gains = self.memory[:GAINS_SIZE]
         """The gains as ``integrated_pd_update`` reads them (a view of ``memory``)."""
         self.state = self.memory[GAINS_SIZE:]
-        """The controller's memory (layout: the S_* indices; a view of ``memory``), advanced in place by every update."""
+        """The controller's state (layout: the S_* indices; a view of ``memory``), advanced in place by every update."""
         self.gains = gains
 
     @property

@@ -711,8 +711,9 @@ def _check_frame(buf, at, n):
 def _payload(buf, at, plen, size, p):
     """The payload of the frame at buf[at:] into p[:size], MAVLink 2's truncated trailing zeros restored."""
     k = min(plen, size)
-    p[:size] = 0
-    p[:k] = buf[at + 10 : at + 10 + k]
+    for i in range(k):  # a loop, not a slice: buf may be a bytes object (no array made per datagram)
+        p[i] = buf[at + 10 + i]
+    p[k:size] = 0
 
 
 @njit(cache=True, error_model="numpy")
@@ -787,23 +788,40 @@ def _decode_battery(pb, batt):
     batt[L.BATT_REMAINING] = np.float64(_get_i32(pb, 36)) / BATT_REMAINING_SCALE
 
 
+# The decoder's float64 workspace: the four vectors of a period side by side, then g (m/s^2). One array
+# is one argument of the compiled call (each costs ~0.1 us of dispatch) and the SimFrame's vectors are
+# views of it made once.
+V_SENSORS = 0
+V_TRUTH = V_SENSORS + L.SENSOR_SIZE
+V_GPS = V_TRUTH + L.TRUTH_SIZE
+V_BATT = V_GPS + L.GPS_SIZE
+V_G = V_BATT + L.BATT_SIZE
+V_SIZE = V_G + 1
+PART_GPS = 1
+"""Bit of _decode_period's parts: the datagram carried a HIL_GPS."""
+PART_BATT = 2
+"""Bit of _decode_period's parts: the datagram carried a BATTERY_STATUS."""
+
+
 @njit(cache=True, error_model="numpy")
-def _decode_period(buf, g, sensors, truth, gps, batt, p, cell):
-    """(True, time_usec, has_gps, has_batt) if buf is exactly this codec's per-period datagram, filling the vectors.
+def _decode_period(buf, vals, p, cell):
+    """(time_usec, parts) if buf is exactly this codec's per-period datagram, filling vals (V_* layout).
 
     That is HIL_SENSOR, HIL_STATE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, optionally HIL_GPS and
-    optionally BATTERY_STATUS, in that order, each unsigned with a good CRC, and nothing else.
-    Otherwise (False, 0, False, False) and the caller walks the datagram frame by frame (which
-    counts what is malformed). p (uint8[6, 72]) and cell (uint32[1]) are scratch space for the payloads.
+    optionally BATTERY_STATUS, in that order, each unsigned with a good CRC, and nothing else; parts
+    has PART_GPS and PART_BATT for the optional ones (their vectors are written only then).
+    Otherwise (0, -1) and the caller walks the datagram frame by frame (which counts what is
+    malformed). buf: the datagram (bytes or uint8 array); p (uint8[6, 72]) and cell (uint32[1]) are
+    scratch space for the payloads.
     """
-    n = buf.size
+    n = len(buf)
     ids = (_SENS_ID, _HSQ_ID, _ATT_ID, _LPOS_ID)
     sizes = (_SENS_SIZE, _HSQ_SIZE, _ATT_SIZE, _LPOS_SIZE)
     at = 0
     for k in range(4):
         end, msgid, plen = _check_frame(buf, at, n)
         if end < 0 or msgid != ids[k]:
-            return False, np.int64(0), False, False
+            return np.int64(0), -1
         _payload(buf, at, plen, sizes[k], p[k])
         at = end
     has_gps = False
@@ -811,7 +829,7 @@ def _decode_period(buf, g, sensors, truth, gps, batt, p, cell):
     if at < n:
         end, msgid, plen = _check_frame(buf, at, n)
         if end < 0 or msgid != _GPS_ID and msgid != _BATT_ID:
-            return False, np.int64(0), False, False
+            return np.int64(0), -1
         if msgid == _GPS_ID:
             _payload(buf, at, plen, _GPS_SIZE, p[4])
             has_gps = True
@@ -819,16 +837,17 @@ def _decode_period(buf, g, sensors, truth, gps, batt, p, cell):
             if at < n:
                 end, msgid, plen = _check_frame(buf, at, n)
                 if end < 0 or msgid != _BATT_ID:
-                    return False, np.int64(0), False, False
+                    return np.int64(0), -1
         if at < n:
             if end != n:
-                return False, np.int64(0), False, False
+                return np.int64(0), -1
             _payload(buf, at, plen, _BATT_SIZE, p[5])
             has_batt = True
-    t_us = _decode_fields(p[0], p[1], p[2], p[3], p[4], has_gps, g, sensors, truth, gps, cell)
+    t_us = _decode_fields(p[0], p[1], p[2], p[3], p[4], has_gps, vals[V_G], vals[V_SENSORS:V_TRUTH],
+                          vals[V_TRUTH:V_GPS], vals[V_GPS:V_BATT], cell)  # fmt: skip
     if has_batt:
-        _decode_battery(p[5], batt)
-    return True, t_us, has_gps, has_batt
+        _decode_battery(p[5], vals[V_BATT:V_G])
+    return t_us, (PART_GPS if has_gps else 0) | (PART_BATT if has_batt else 0)
 
 
 _PERIOD_IDS = {_SENS_ID: 0, _HSQ_ID: 1, _ATT_ID: 2, _LPOS_ID: 3, _GPS_ID: 4, _BATT_ID: 5}
@@ -846,7 +865,6 @@ class PeriodDecoder:
 
     def __init__(self, g: float = 9.81) -> None:
         """``g`` (m/s^2): the gravity TRUTH_ACC adds to R f."""
-        self.g = float(g)
         self.malformed = 0
         """Frames or datagram parts dropped (bad prefix, CRC, length; a period missing one of its parts)."""
         self.other = 0
@@ -855,23 +873,41 @@ class PeriodDecoder:
         self._mav.robust_parsing = True
         self._p = np.zeros((6, 72), np.uint8)
         self._cell = np.zeros(1, np.uint32)
+        # Every period is decoded into these (V_* layout): a SimFrame's vectors are valid until the next
+        # decode, which is all the autopilot needs (one frame per control step; what it keeps, it copies),
+        # and no array is made per step. A GPS or battery vector is written only by a period carrying one.
+        self._vals = np.zeros(V_SIZE)
+        vals = self._vals
+        self._sensors, self._truth = vals[V_SENSORS:V_TRUTH], vals[V_TRUTH:V_GPS]
+        self._gps, self._batt = vals[V_GPS:V_BATT], vals[V_BATT:V_G]
+        self.g = g
         # Compile (or load from Numba's cache) now, not on the first state.
-        _decode_period(np.frombuffer(b"", np.uint8), self.g, np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE),
-                       np.empty(L.GPS_SIZE), np.empty(L.BATT_SIZE), self._p, self._cell)  # fmt: skip
+        _decode_period(b"", vals, self._p, self._cell)
         _decode_battery(self._p[5], np.empty(L.BATT_SIZE))
         self._check(np.zeros(1, np.uint8), 0)
 
+    @property
+    def g(self) -> float:
+        """Gravity (m/s^2) TRUTH_ACC adds to R f."""
+        return float(self._vals[V_G])
+
+    @g.setter
+    def g(self, value: float) -> None:
+        self._vals[V_G] = float(value)
+
     def decode(self, data: bytes) -> tuple[SimFrame | None, list]:
-        """(the period's SimFrame or None, the other messages as pymavlink objects, in order)."""
-        sensors, truth, gps = np.empty(L.SENSOR_SIZE), np.empty(L.TRUTH_SIZE), np.empty(L.GPS_SIZE)
-        batt = np.empty(L.BATT_SIZE)
-        ok, t_us, has_gps, has_batt = _decode_period(np.frombuffer(data, np.uint8), self.g, sensors, truth, gps,
-                                                     batt, self._p, self._cell)  # fmt: skip
-        if ok:
+        """(the period's SimFrame or None, the other messages as pymavlink objects, in order).
+
+        The SimFrame's vectors are the decoder's own arrays: the next decode overwrites them.
+        """
+        t_us, parts = _decode_period(data, self._vals, self._p, self._cell)
+        if parts == 0:  # the usual period: no GPS, no battery report
             # tuple.__new__: the NamedTuple without its Python-level __new__ (every field is given).
-            return _new_tuple(SimFrame, (int(t_us), sensors, gps if has_gps else None, truth,
-                                         batt if has_batt else None)), []
-        return self._walk(data, sensors, truth, gps, batt)
+            return _new_tuple(SimFrame, (t_us, self._sensors, None, self._truth, None)), []
+        if parts > 0:
+            return _new_tuple(SimFrame, (t_us, self._sensors, self._gps if parts & PART_GPS else None, self._truth,
+                                         self._batt if parts & PART_BATT else None)), []  # fmt: skip
+        return self._walk(data, self._sensors, self._truth, self._gps, self._batt)
 
     @staticmethod
     def _check(buf: np.ndarray, at: int) -> tuple[int, int, int]:
@@ -914,8 +950,8 @@ class PeriodDecoder:
         if not all(seen[:4]):
             self.malformed += 1  # a period must carry all four of its parts
             return None, others
-        t_us = _decode_fields(self._p[0], self._p[1], self._p[2], self._p[3], self._p[4], seen[4], self.g,
-                              sensors, truth, gps, self._cell)  # fmt: skip
+        t_us = _decode_fields(self._p[0], self._p[1], self._p[2], self._p[3], self._p[4], seen[4],
+                              self._vals[V_G], sensors, truth, gps, self._cell)  # fmt: skip
         if seen[5]:
             batt = np.empty(L.BATT_SIZE) if batt is None else batt
             _decode_battery(self._p[5], batt)

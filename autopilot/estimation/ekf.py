@@ -997,6 +997,9 @@ class Ekf:
         """New tuning; takes effect at the next step (a changed delay moves the horizon)."""
         self._params = params
         self._prm = params.as_array()
+        self.arrays = (self._x, self._P, self._buf, self._st, self._prm)
+        """kernel_step's first five arguments (state, covariance, ring buffer, bookkeeping, parameters), for a
+        caller that runs the kernel inside its own compiled step (EstimateSource) and then calls ``finish``."""
         self._status = None
         self._update_declination()
 
@@ -1046,10 +1049,10 @@ class Ekf:
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
         out, ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us))
-        return self._finish(t_us, out, ev)
+        return self.finish(t_us, out, ev)
 
-    def _finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:
-        """After kernel_step: the events' texts and the Estimate of its output vector."""
+    def finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:
+        """After kernel_step on ``arrays``: the events' texts and the Estimate of its output vector."""
         self._q = out[15:19]
         self._status = None
         if ev:

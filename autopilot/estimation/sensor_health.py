@@ -336,6 +336,12 @@ def health_step(hs, lim, sensors, gps, has_gps, t_us, ratio_mag, ratio_baro):
     return bits
 
 
+@njit(cache=True, error_model="numpy")
+def trusted_bits(hs, bits):
+    """SensorHealth.trusted of the monitor's state hs after the health_step that returned bits."""
+    return (bits | np.int64(hs[H_REJECTED])) & ~np.int64(hs[H_ODD_NOW])
+
+
 class SensorHealth:
     """Health of each sensor from the frames seen so far; ``update`` once per frame.
 
@@ -436,8 +442,7 @@ class SensorHealth:
         first sample of a garbage barometer while the EKF re-aligns), it would start the height far off
         with a tight variance, and the filter would reject every good sample after it. (An implausible
         IMU sample can be a real impact and is fused; two fail the unit and the filter re-aligns.)"""
-        st = self.state
-        return (self.bits | int(st[H_REJECTED])) & ~int(st[H_ODD_NOW])
+        return trusted_bits(self.state, self.bits)
 
     def drain_events(self) -> list[tuple[int, str]]:
         """(severity, text) of the changes since the last call, for STATUSTEXT."""

@@ -18,12 +18,24 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import common as M
 
-from autopilot.estimation.ekf import Ekf, EstimatorStatus
+from autopilot.estimation.ekf import S_CONV, S_R_HGT, S_R_MAG, Ekf, EstimatorStatus, kernel_step
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
-from autopilot.estimation.sensor_health import ACCEL, BARO, GPS, GYRO, MAG, SensorHealth, SensorNoise
+from autopilot.estimation.sensor_health import (
+    ACCEL,
+    BARO,
+    GPS,
+    GYRO,
+    H_STUCK,
+    MAG,
+    SensorHealth,
+    SensorNoise,
+    health_step,
+    trusted_bits,
+)
 from autopilot.param_def import INT32, ParamDef
 from quadcore.frames import GeoOrigin
 from quadcore.wire.sim_layout import (
@@ -33,7 +45,9 @@ from quadcore.wire.sim_layout import (
     FIELD_PALT,
     FIELD_PRESS,
     FIELD_TEMP,
+    GPS_SIZE,
     SENSOR_FIELDS,
+    SENSOR_SIZE,
     TRUTH_Q,
 )
 
@@ -53,6 +67,16 @@ _UNIT_FIELDS = ((GYRO.bit, FIELD_GYRO), (ACCEL.bit, FIELD_ACC), (MAG.bit, FIELD_
                 (BARO.bit, FIELD_PRESS | FIELD_PALT | FIELD_TEMP))  # fmt: skip
 """SYS_STATUS health bit of each inertial / air-data unit and the HIL_SENSOR fields it delivers."""
 _UNITS_MASK = GYRO.bit | ACCEL.bit | MAG.bit | BARO.bit
+_GPS_BIT = GPS.bit
+
+
+@njit(cache=True, error_model="numpy")
+def _masked_fields(fields, health_bits):
+    """fields_updated with the bits of every unit not in health_bits cleared."""
+    for bit, unit_fields in _UNIT_FIELDS:
+        if not health_bits & bit:
+            fields &= ~unit_fields
+    return fields
 
 
 def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
@@ -68,13 +92,42 @@ def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
     """
     if health_bits & _UNITS_MASK == _UNITS_MASK:
         return sensors
-    fields = int(sensors[SENSOR_FIELDS])
-    for bit, unit_fields in _UNIT_FIELDS:
-        if not health_bits & bit:
-            fields &= ~unit_fields
     out = sensors.copy()
-    out[SENSOR_FIELDS] = float(fields)
+    out[SENSOR_FIELDS] = float(_masked_fields(int(sensors[SENSOR_FIELDS]), health_bits))
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us):
+    """The health monitor's step on one frame and what the filter may see of it: (health bits, sensor
+    vector, fuse the GPS vector).
+
+    hs, lim: SensorHealth's state and limits; st: the filter's bookkeeping (its newest test ratios,
+    Ekf.test_ratios). The sensor vector is ``mask_unhealthy``'s, written into the scratch ``masked``
+    when a unit is left out. The filter sees only what the health monitor trusts, not even one
+    implausible mag or baro sample (the raw vector stays for telemetry); a stuck receiver's repeated fix
+    is withheld like a missing one.
+    """
+    bits = health_step(hs, lim, sensors, gps, has_gps, t_us, st[S_R_MAG], st[S_R_HGT])
+    trusted = trusted_bits(hs, bits)
+    use_gps = has_gps and (trusted & _GPS_BIT != 0 or np.int64(hs[H_STUCK]) & _GPS_BIT == 0)
+    if trusted & _UNITS_MASK == _UNITS_MASK:
+        return bits, sensors, use_gps
+    masked[:] = sensors
+    masked[SENSOR_FIELDS] = np.float64(_masked_fields(np.int64(sensors[SENSOR_FIELDS]), trusted))
+    return bits, masked, use_gps
+
+
+@njit(cache=True, error_model="numpy")
+def estimator_step(hs, lim, x, P, buf, st, prm, sensors, masked, gps, has_gps, t_us):
+    """filter_inputs, then the filter's kernel_step on what it may see: one compiled call per control step.
+
+    x, P, buf, st, prm: ``Ekf.arrays``. Returns (health bits, the kernel's event bits, the filter has
+    converged, the kernel's output vector); the caller passes the last two to ``Ekf.finish``.
+    """
+    bits, s, use_gps = filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us)
+    out, ev = kernel_step(x, P, buf, st, prm, s, gps, use_gps, np.float64(t_us))
+    return bits, ev, st[S_CONV] != 0.0, out
 
 
 class EstimateSource:
@@ -101,6 +154,8 @@ class EstimateSource:
         """The estimator has converged on the receiver's fix since it last had one: GPS is usable.
         Cleared only when the receiver loses its fix, not when another sensor fails."""
         self._events: list[tuple[int, str]] = []
+        self._masked = np.zeros(SENSOR_SIZE)  # filter_inputs' scratch
+        self._no_gps = np.zeros(GPS_SIZE)  # the GPS argument of a frame without one (not read)
 
     def set_sensor_noise(self, noise: SensorNoise | None) -> None:
         """The sensors' known noise, for the health monitor's stuck check (None: judge none)."""
@@ -121,26 +176,40 @@ class EstimateSource:
         self.source = source
 
     def update(self, frame) -> Estimate:
-        """One control step: health, the filter, and the estimate that flies."""
-        t_us = frame.t_us
-        self.sensors = frame.sensors
-        if frame.gps is not None:
-            self.gps = frame.gps
-            self.gps_t_us = t_us
+        """One control step: health, the filter, and the estimate that flies.
+
+        One compiled call (estimator_step) does the health monitor's step and the filter's; Python runs
+        for announcements and for the first GPS fix, which sets the filter's origin before it is fused.
+        """
+        t_us, sensors, gps, truth, _ = frame
+        self.sensors = sensors
         ekf, health = self.ekf, self.health
-        ratio_mag, ratio_baro = ekf.test_ratios
-        bits = health.update(t_us, frame.sensors, frame.gps, ratio_mag, ratio_baro)
-        # The filter sees only what the health monitor trusts, not even one implausible mag or baro sample
-        # (the raw vector stays for telemetry); a stuck receiver's repeated fix is withheld like a missing one.
-        trusted = health.trusted
-        gps = frame.gps if trusted & GPS.bit or not health.stuck & GPS.bit else None
-        est = ekf.step(t_us, mask_unhealthy(frame.sensors, trusted), gps)
-        if not bits & GPS.bit:
+        if gps is None:
+            gps_in, has_gps = self._no_gps, False
+        else:
+            self.gps = gps
+            self.gps_t_us = t_us
+            gps_in, has_gps = gps, True
+        if has_gps and ekf.home is None:
+            bits, filter_sensors, use_gps = filter_inputs(health.state, health.lim, ekf.arrays[3], sensors,
+                                                          self._masked, gps, True, t_us)  # fmt: skip
+            if bits != health.bits:
+                health.changed(bits)
+            est = ekf.step(t_us, filter_sensors, gps if use_gps else None)
+            converged = ekf.converged
+        else:
+            x, P, buf, st, prm = ekf.arrays
+            bits, ev, converged, out = estimator_step(health.state, health.lim, x, P, buf, st, prm, sensors,
+                                                      self._masked, gps_in, has_gps, t_us)  # fmt: skip
+            if bits != health.bits:
+                health.changed(bits)
+            est = ekf.finish(t_us, out, ev)
+        if not bits & _GPS_BIT:
             self.gnss_checks_passed = False
-        elif ekf.converged:
+        elif converged:
             self.gnss_checks_passed = True
         if self.source == SOURCE_TRUTH:
-            self.quaternion = np.asarray(frame.truth[TRUTH_Q:TRUTH_Q + 4], dtype=float)
+            self.quaternion = truth[TRUTH_Q:TRUTH_Q + 4].copy()  # the frame's vectors are the decoder's
             return self._truth_estimate(frame, self.g)
         self.quaternion = ekf.quaternion_view
         return est

@@ -198,27 +198,40 @@ _WGS84_E2 = 6.69437999014e-3
 
 # ------------------------------------------------------------------ quaternion helpers (w, x, y, z)
 @njit(cache=True, error_model="numpy")
+def _qmul_parts(a0, a1, a2, a3, b0, b1, b2, b3):
+    """The four numbers of the product a (x) b, without an array (the filter's updates run it per fusion)."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
 def _qmul(a, b):
     out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    out[0], out[1], out[2], out[3] = _qmul_parts(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _qexp_parts(vx, vy, vz):
+    """_qexp's four numbers (w, x, y, z), without an array."""
+    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if ang < 1e-9:
+        d0, d1, d2, d3 = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
+    else:
+        s = math.sin(0.5 * ang) / ang
+        d0, d1, d2, d3 = math.cos(0.5 * ang), vx * s, vy * s, vz * s
+    n = math.sqrt(d0 ** 2 + d1 ** 2 + d2 ** 2 + d3 ** 2)
+    return d0 / n, d1 / n, d2 / n, d3 / n
 
 
 @njit(cache=True, error_model="numpy")
 def _qexp(vx, vy, vz):
     """The unit quaternion of the rotation vector (vx, vy, vz), rad."""
-    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
     out = np.empty(4)
-    if ang < 1e-9:
-        out[0], out[1], out[2], out[3] = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
-    else:
-        s = math.sin(0.5 * ang) / ang
-        out[0], out[1], out[2], out[3] = math.cos(0.5 * ang), vx * s, vy * s, vz * s
-    n = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
-    return out / n
+    out[0], out[1], out[2], out[3] = _qexp_parts(vx, vy, vz)
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -390,20 +403,26 @@ def _predict(x, P, gyr, acc, dt, prm, g):
 
 
 @njit(cache=True, error_model="numpy")
-def _inject(x, dx):
-    """Add an error-state correction to the nominal state (attitude: left, NED-frame rotation)."""
-    dq = _qexp(dx[E_TH], dx[E_TH + 1], dx[E_TH + 2])
-    q = _qmul(dq, x[X_Q:X_Q + 4])
-    _qnormalize(q)
-    x[X_Q:X_Q + 4] = q
+def _inject(x, ph, s, innov):
+    """Add the error-state correction dx = (ph / s) innov (a scalar update's gain times its innovation)
+    to the nominal state (attitude: left, NED-frame rotation).
+
+    dx is formed element by element where it is used, in _fuse's order (k = ph / s, then k innov), and
+    the quaternion through _qexp_parts, _qmul_parts and _qnormalize's arithmetic: the same bits as with
+    the arrays, without the five a fusion used to allocate.
+    """
+    d0, d1, d2, d3 = _qexp_parts((ph[E_TH] / s) * innov, (ph[E_TH + 1] / s) * innov, (ph[E_TH + 2] / s) * innov)
+    q0, q1, q2, q3 = _qmul_parts(d0, d1, d2, d3, x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
+    n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)  # _qnormalize
+    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = q0 / n, q1 / n, q2 / n, q3 / n
     for i in range(3):
-        x[X_V + i] += dx[E_V + i]
-        x[X_P + i] += dx[E_P + i]
-        x[X_BG + i] += dx[E_BG + i]
-        x[X_BA + i] += dx[E_BA + i]
-    x[X_BB] += dx[E_BB]
-    x[X_W] += dx[E_W]
-    x[X_W + 1] += dx[E_W + 1]
+        x[X_V + i] += (ph[E_V + i] / s) * innov
+        x[X_P + i] += (ph[E_P + i] / s) * innov
+        x[X_BG + i] += (ph[E_BG + i] / s) * innov
+        x[X_BA + i] += (ph[E_BA + i] / s) * innov
+    x[X_BB] += (ph[E_BB] / s) * innov
+    x[X_W] += (ph[E_W] / s) * innov
+    x[X_W + 1] += (ph[E_W + 1] / s) * innov
 
 
 @njit(cache=True, error_model="numpy")
@@ -413,11 +432,11 @@ def _fuse(x, P, h, innov, r):
     s = h @ ph + r
     if not (s > 0.0):
         return
-    k = ph / s
-    _inject(x, k * innov)
+    _inject(x, ph, s, innov)
     for i in range(E_SIZE):
+        k = ph[i] / s  # the gain
         for j in range(E_SIZE):
-            P[i, j] -= k[i] * ph[j]
+            P[i, j] -= k * ph[j]
     for i in range(E_SIZE):
         if P[i, i] < 1e-12:
             P[i, i] = 1e-12
@@ -774,10 +793,11 @@ def _fuse_gps(x, P, st, prm, gps):
 
 
 @njit(cache=True, error_model="numpy")
-def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
-    """One control period (see the module docstring). Returns (output vector, event bits).
+def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us, out):
+    """One control period (see the module docstring): the output vector into ``out`` (19); returns the event bits.
 
-    Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
+    The caller gives ``out`` (a new array each step: the Estimate's vectors are views of it) so that no
+    array is boxed on the way back (~0.5 us). Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
     [9:12] Euler angles (phi, theta, psi), [12:15] body rates (model body axes), [15:19] q body FRD -> NED.
     """
     ev = 0
@@ -914,10 +934,10 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     st[S_CONV] = 1.0 if conv else 0.0
 
     # Output predictor: the horizon state re-integrated through the buffered samples to now.
-    out = np.zeros(19)
+    out[:] = 0.0
     if st[S_TILT] == 0.0:
         out[15] = 1.0
-        return out, ev
+        return ev
     xo = x.copy()
     n = int(st[S_COUNT])
     head = int(st[S_HEAD])
@@ -938,7 +958,7 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     out[10] = -pitch
     out[11] = _wrap(-yaw)
     out[15:19] = xo[X_Q:X_Q + 4]
-    return out, ev
+    return ev
 
 
 # ------------------------------------------------------------------ the estimator object
@@ -1048,7 +1068,8 @@ class Ekf:
             g, has = gps, True
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
-        out, ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us))
+        out = np.empty(19)
+        ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us), out)
         return self.finish(t_us, out, ev)
 
     def finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:

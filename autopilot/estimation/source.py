@@ -119,15 +119,16 @@ def filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us):
 
 
 @njit(cache=True, error_model="numpy")
-def estimator_step(hs, lim, x, P, buf, st, prm, sensors, masked, gps, has_gps, t_us):
+def estimator_step(hs, lim, x, P, buf, st, prm, sensors, masked, gps, has_gps, t_us, out):
     """filter_inputs, then the filter's kernel_step on what it may see: one compiled call per control step.
 
-    x, P, buf, st, prm: ``Ekf.arrays``. Returns (health bits, the kernel's event bits, the filter has
-    converged, the kernel's output vector); the caller passes the last two to ``Ekf.finish``.
+    x, P, buf, st, prm: ``Ekf.arrays``; out: the kernel's output vector (19, new each step). Returns
+    (health bits, the kernel's event bits, the filter has converged); the caller passes out and the
+    event bits to ``Ekf.finish``.
     """
     bits, s, use_gps = filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us)
-    out, ev = kernel_step(x, P, buf, st, prm, s, gps, use_gps, np.float64(t_us))
-    return bits, ev, st[S_CONV] != 0.0, out
+    ev = kernel_step(x, P, buf, st, prm, s, gps, use_gps, np.float64(t_us), out)
+    return bits, ev, st[S_CONV] != 0.0
 
 
 class EstimateSource:
@@ -199,8 +200,9 @@ class EstimateSource:
             converged = ekf.converged
         else:
             x, P, buf, st, prm = ekf.arrays
-            bits, ev, converged, out = estimator_step(health.state, health.lim, x, P, buf, st, prm, sensors,
-                                                      self._masked, gps_in, has_gps, t_us)  # fmt: skip
+            out = np.empty(19)
+            bits, ev, converged = estimator_step(health.state, health.lim, x, P, buf, st, prm, sensors, self._masked,
+                                                 gps_in, has_gps, t_us, out)  # fmt: skip
             if bits != health.bits:
                 health.changed(bits)
             est = ekf.finish(t_us, out, ev)

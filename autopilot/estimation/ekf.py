@@ -148,6 +148,16 @@ BUF_CAP = 512
     37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63,
     64, 65, 66, 67, 68, 69, 70, 71)
 
+P_SIZE = P_WIND_NSD + 1
+# The filter's workspace (Ekf.workspace): x, P, the ring buffer, st and the parameters side by side in one
+# array, so that a compiled caller passes the filter as one argument (each costs ~0.1-0.2 us of dispatch).
+W_X = 0
+W_P = W_X + X_SIZE
+W_BUF = W_P + E_SIZE * E_SIZE
+W_ST = W_BUF + BUF_CAP * B_W
+W_PRM = W_ST + S_SIZE
+W_SIZE = W_PRM + P_SIZE
+
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
 EV_YAW_ALIGNED = 2
@@ -961,6 +971,13 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us, out):
     return ev
 
 
+@njit(cache=True, error_model="numpy")
+def workspace_views(ws):
+    """(x, P, buf, st, prm): the views of the filter's workspace (W_* layout) that kernel_step takes."""
+    return (ws[W_X:W_P], ws[W_P:W_BUF].reshape((E_SIZE, E_SIZE)), ws[W_BUF:W_ST].reshape((BUF_CAP, B_W)),
+            ws[W_ST:W_PRM], ws[W_PRM:W_SIZE])  # fmt: skip
+
+
 # ------------------------------------------------------------------ the estimator object
 _EVENT_TEXT = (
     (EV_TILT_ALIGNED, MAV_SEVERITY_INFO, "EKF: tilt aligned"),
@@ -991,11 +1008,13 @@ class Ekf:
     """The estimator the autopilot flies on: feed ``step`` every control period, read ``Estimate``s."""
 
     def __init__(self, params: EkfParams, vehicle_g: float = 9.81) -> None:
-        self._x = np.zeros(X_SIZE)
+        self.workspace = np.zeros(W_SIZE)
+        """x, P, the ring buffer, st and the parameters (W_* layout; ``workspace_views`` in compiled code):
+        kernel_step's first five arguments, for a caller that runs the kernel inside its own compiled
+        step (EstimateSource) and then calls ``finish``."""
+        self._x, self._P, self._buf, self._st, self._prm = workspace_views(self.workspace)
         self._x[X_Q] = 1.0
-        self._P = np.eye(E_SIZE)
-        self._buf = np.zeros((BUF_CAP, B_W))
-        self._st = np.zeros(S_SIZE)
+        self._P[:, :] = np.eye(E_SIZE)
         st = self._st
         st[S_T_PREV] = -1.0
         st[S_T_FIRST] = -1.0
@@ -1016,10 +1035,7 @@ class Ekf:
     def set_params(self, params: EkfParams) -> None:
         """New tuning; takes effect at the next step (a changed delay moves the horizon)."""
         self._params = params
-        self._prm = params.as_array()
-        self.arrays = (self._x, self._P, self._buf, self._st, self._prm)
-        """kernel_step's first five arguments (state, covariance, ring buffer, bookkeeping, parameters), for a
-        caller that runs the kernel inside its own compiled step (EstimateSource) and then calls ``finish``."""
+        self._prm[:] = params.as_array()
         self._status = None
         self._update_declination()
 

@@ -181,6 +181,9 @@ implausible, healthy or not (see SensorHealth.trusted)."""
  L_MAG_MAX, L_P_MIN, L_P_MAX, L_P_STEP, L_STUCK, L_GPS_STUCK, L_REJECT, L_JUDGE, L_SIZE) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 22)
 """Limits array: HealthLimits' fields, then (L_JUDGE, 5) 1.0 for each unit whose stuck check applies."""
+HW_SIZE = H_SIZE + L_SIZE
+"""The monitor's workspace (SensorHealth.workspace): its state (H_*), then its limits (L_*), one array
+so that a compiled caller passes the monitor as one argument."""
 
 _HAS_PREV = (SENSOR_GYRO, SENSOR_ACC, SENSOR_MAG)
 
@@ -342,6 +345,12 @@ def trusted_bits(hs, bits):
     return (bits | np.int64(hs[H_REJECTED])) & ~np.int64(hs[H_ODD_NOW])
 
 
+@njit(cache=True, error_model="numpy")
+def workspace_views(ws):
+    """(state, limits): the views of the monitor's workspace (HW_SIZE) that health_step takes."""
+    return ws[:H_SIZE], ws[H_SIZE:HW_SIZE]
+
+
 class SensorHealth:
     """Health of each sensor from the frames seen so far; ``update`` once per frame.
 
@@ -350,9 +359,11 @@ class SensorHealth:
 
     def __init__(self, limits: HealthLimits | None = None, noise: SensorNoise | None = None) -> None:
         self.limits = limits or HealthLimits()
-        self.state = new_state()
+        self.workspace = np.concatenate([new_state(), limits_array(self.limits, noise)])
+        """state and lim side by side (``workspace_views`` in compiled code)."""
+        self.state = self.workspace[:H_SIZE]
         """The compiled monitor's state (H_* layout)."""
-        self.lim = limits_array(self.limits, noise)
+        self.lim = self.workspace[H_SIZE:]
         """Its limits (L_* layout)."""
         self.bits = 0
         """SYS_STATUS health bits of the sensors now healthy."""
@@ -364,7 +375,7 @@ class SensorHealth:
 
     def set_noise(self, noise: SensorNoise | None) -> None:
         """The sensors' known noise (which units the stuck check applies to)."""
-        self.lim = limits_array(self.limits, noise)
+        self.lim[:] = limits_array(self.limits, noise)
 
     @property
     def gps_fix(self) -> int:

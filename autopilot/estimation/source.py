@@ -21,7 +21,8 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as M
 
-from autopilot.estimation.ekf import S_CONV, S_R_HGT, S_R_MAG, Ekf, EstimatorStatus, kernel_step
+from autopilot.estimation.ekf import S_CONV, S_R_HGT, S_R_MAG, W_PRM, W_ST, Ekf, EstimatorStatus, kernel_step
+from autopilot.estimation.ekf import workspace_views as ekf_views
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
 from autopilot.estimation.sensor_health import (
@@ -36,6 +37,7 @@ from autopilot.estimation.sensor_health import (
     health_step,
     trusted_bits,
 )
+from autopilot.estimation.sensor_health import workspace_views as health_views
 from autopilot.param_def import INT32, ParamDef
 from quadcore.frames import GeoOrigin
 from quadcore.wire.sim_layout import (
@@ -98,16 +100,18 @@ def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us):
+def filter_inputs(hws, ews, masked, sensors, gps, has_gps, t_us):
     """The health monitor's step on one frame and what the filter may see of it: (health bits, sensor
     vector, fuse the GPS vector).
 
-    hs, lim: SensorHealth's state and limits; st: the filter's bookkeeping (its newest test ratios,
-    Ekf.test_ratios). The sensor vector is ``mask_unhealthy``'s, written into the scratch ``masked``
+    hws, ews: SensorHealth.workspace, Ekf.workspace (the filter's newest test ratios, Ekf.test_ratios,
+    go to the monitor). The sensor vector is ``mask_unhealthy``'s, written into the scratch ``masked``
     when a unit is left out. The filter sees only what the health monitor trusts, not even one
     implausible mag or baro sample (the raw vector stays for telemetry); a stuck receiver's repeated fix
     is withheld like a missing one.
     """
+    hs, lim = health_views(hws)
+    st = ews[W_ST:W_PRM]
     bits = health_step(hs, lim, sensors, gps, has_gps, t_us, st[S_R_MAG], st[S_R_HGT])
     trusted = trusted_bits(hs, bits)
     use_gps = has_gps and (trusted & _GPS_BIT != 0 or np.int64(hs[H_STUCK]) & _GPS_BIT == 0)
@@ -119,14 +123,15 @@ def filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us):
 
 
 @njit(cache=True, error_model="numpy")
-def estimator_step(hs, lim, x, P, buf, st, prm, sensors, masked, gps, has_gps, t_us, out):
+def estimator_step(hws, ews, masked, sensors, gps, has_gps, t_us, out):
     """filter_inputs, then the filter's kernel_step on what it may see: one compiled call per control step.
 
-    x, P, buf, st, prm: ``Ekf.arrays``; out: the kernel's output vector (19, new each step). Returns
-    (health bits, the kernel's event bits, the filter has converged); the caller passes out and the
-    event bits to ``Ekf.finish``.
+    Eight arguments (the two workspaces, not their seven arrays: each argument costs ~0.1-0.2 us of
+    dispatch). out: the kernel's output vector (19, new each step). Returns (health bits, the kernel's
+    event bits, the filter has converged); the caller passes out and the event bits to ``Ekf.finish``.
     """
-    bits, s, use_gps = filter_inputs(hs, lim, st, sensors, masked, gps, has_gps, t_us)
+    bits, s, use_gps = filter_inputs(hws, ews, masked, sensors, gps, has_gps, t_us)
+    x, P, buf, st, prm = ekf_views(ews)
     ev = kernel_step(x, P, buf, st, prm, s, gps, use_gps, np.float64(t_us), out)
     return bits, ev, st[S_CONV] != 0.0
 
@@ -192,17 +197,16 @@ class EstimateSource:
             self.gps_t_us = t_us
             gps_in, has_gps = gps, True
         if has_gps and ekf.home is None:
-            bits, filter_sensors, use_gps = filter_inputs(health.state, health.lim, ekf.arrays[3], sensors,
-                                                          self._masked, gps, True, t_us)  # fmt: skip
+            bits, filter_sensors, use_gps = filter_inputs(health.workspace, ekf.workspace, self._masked, sensors,
+                                                          gps, True, t_us)  # fmt: skip
             if bits != health.bits:
                 health.changed(bits)
             est = ekf.step(t_us, filter_sensors, gps if use_gps else None)
             converged = ekf.converged
         else:
-            x, P, buf, st, prm = ekf.arrays
             out = np.empty(19)
-            bits, ev, converged = estimator_step(health.state, health.lim, x, P, buf, st, prm, sensors, self._masked,
-                                                 gps_in, has_gps, t_us, out)  # fmt: skip
+            bits, ev, converged = estimator_step(health.workspace, ekf.workspace, self._masked, sensors, gps_in,
+                                                 has_gps, t_us, out)  # fmt: skip
             if bits != health.bits:
                 health.changed(bits)
             est = ekf.finish(t_us, out, ev)

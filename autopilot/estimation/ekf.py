@@ -156,7 +156,9 @@ W_P = W_X + X_SIZE
 W_BUF = W_P + E_SIZE * E_SIZE
 W_ST = W_BUF + BUF_CAP * B_W
 W_PRM = W_ST + S_SIZE
-W_SIZE = W_PRM + P_SIZE
+W_WORK = W_PRM + P_SIZE
+"""Then _predict's two 18 x 18 temporaries (F P and F P F^T), kept here instead of allocated per step."""
+W_SIZE = W_WORK + 2 * E_SIZE * E_SIZE
 
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
@@ -349,11 +351,12 @@ def _propagate(x, gyr, acc, dt, g):
 
 
 @njit(cache=True, error_model="numpy")
-def _predict(x, P, gyr, acc, dt, prm, g):
+def _predict(x, P, gyr, acc, dt, prm, g, work):
     """Nominal step and covariance P <- F P F^T + Q, F = I + G with the sparse G of the module docstring.
 
     F P F^T is formed as M = P + G P, then M + M G^T: G has 27 non-zeros, so this costs ~1,000
-    multiply-adds against ~11,700 for the two dense 18 x 18 products.
+    multiply-adds against ~11,700 for the two dense 18 x 18 products. work (2 x 18 x 18) holds M and
+    the result before it is copied into P.
     """
     R, fx, fy, fz = _propagate(x, gyr, acc, dt, g)
     a0 = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
@@ -365,7 +368,8 @@ def _predict(x, P, gyr, acc, dt, prm, g):
     S[1, 0], S[1, 2] = -a2 * dt, a0 * dt
     S[2, 0], S[2, 1] = a1 * dt, -a0 * dt
     Rd = R * dt
-    M = P.copy()
+    M = work[0]
+    M[:, :] = P
     for c in range(E_SIZE):
         for i in range(3):
             th = 0.0
@@ -376,7 +380,8 @@ def _predict(x, P, gyr, acc, dt, prm, g):
             M[E_TH + i, c] += th
             M[E_V + i, c] += v
             M[E_P + i, c] += dt * P[E_V + i, c]
-    Pn = M.copy()
+    Pn = work[1]
+    Pn[:, :] = M
     for r in range(E_SIZE):
         for i in range(3):
             th = 0.0
@@ -803,13 +808,15 @@ def _fuse_gps(x, P, st, prm, gps):
 
 
 @njit(cache=True, error_model="numpy")
-def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us, out):
-    """One control period (see the module docstring): the output vector into ``out`` (19); returns the event bits.
+def kernel_step(ws, sensors, gps, has_gps, t_us, out):
+    """One control period (see the module docstring) on the filter's workspace ws (W_* layout): the output
+    vector into ``out`` (19); returns the event bits.
 
     The caller gives ``out`` (a new array each step: the Estimate's vectors are views of it) so that no
     array is boxed on the way back (~0.5 us). Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
     [9:12] Euler angles (phi, theta, psi), [12:15] body rates (model body axes), [15:19] q body FRD -> NED.
     """
+    x, P, buf, st, prm, work = workspace_views(ws)
     ev = 0
     g = st[S_G]
     fields = int(sensors[SENSOR_FIELDS])
@@ -883,7 +890,7 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us, out):
         if st[S_TILT] == 0.0:
             continue
         st[S_T_H] = e[B_T]
-        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g)
+        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g, work)
         if e[B_BAROK] != 0.0:
             _fuse_baro(x, P, st, prm, e[B_PALT])
             _lp(st, S_F_HGT, st[S_R_HGT], e[B_DT])
@@ -973,9 +980,9 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us, out):
 
 @njit(cache=True, error_model="numpy")
 def workspace_views(ws):
-    """(x, P, buf, st, prm): the views of the filter's workspace (W_* layout) that kernel_step takes."""
+    """(x, P, buf, st, prm, work): the views of the filter's workspace (W_* layout)."""
     return (ws[W_X:W_P], ws[W_P:W_BUF].reshape((E_SIZE, E_SIZE)), ws[W_BUF:W_ST].reshape((BUF_CAP, B_W)),
-            ws[W_ST:W_PRM], ws[W_PRM:W_SIZE])  # fmt: skip
+            ws[W_ST:W_PRM], ws[W_PRM:W_WORK], ws[W_WORK:W_SIZE].reshape((2, E_SIZE, E_SIZE)))  # fmt: skip
 
 
 # ------------------------------------------------------------------ the estimator object
@@ -1009,10 +1016,10 @@ class Ekf:
 
     def __init__(self, params: EkfParams, vehicle_g: float = 9.81) -> None:
         self.workspace = np.zeros(W_SIZE)
-        """x, P, the ring buffer, st and the parameters (W_* layout; ``workspace_views`` in compiled code):
-        kernel_step's first five arguments, for a caller that runs the kernel inside its own compiled
-        step (EstimateSource) and then calls ``finish``."""
-        self._x, self._P, self._buf, self._st, self._prm = workspace_views(self.workspace)
+        """x, P, the ring buffer, st, the parameters and scratch (W_* layout; ``workspace_views``): kernel_step's
+        first argument, for a caller that runs the kernel inside its own compiled step (EstimateSource)
+        and then calls ``finish``."""
+        self._x, self._P, self._buf, self._st, self._prm, _ = workspace_views(self.workspace)
         self._x[X_Q] = 1.0
         self._P[:, :] = np.eye(E_SIZE)
         st = self._st
@@ -1085,7 +1092,7 @@ class Ekf:
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
         out = np.empty(19)
-        ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us), out)
+        ev = kernel_step(self.workspace, sensors, g, has, float(t_us), out)
         return self.finish(t_us, out, ev)
 
     def finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:

@@ -22,7 +22,6 @@ from numba import njit
 from pymavlink.dialects.v20 import common as M
 
 from autopilot.estimation.ekf import S_CONV, S_R_HGT, S_R_MAG, W_PRM, W_ST, Ekf, EstimatorStatus, kernel_step
-from autopilot.estimation.ekf import workspace_views as ekf_views
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
 from autopilot.estimation.sensor_health import (
@@ -131,9 +130,8 @@ def estimator_step(hws, ews, masked, sensors, gps, has_gps, t_us, out):
     event bits, the filter has converged); the caller passes out and the event bits to ``Ekf.finish``.
     """
     bits, s, use_gps = filter_inputs(hws, ews, masked, sensors, gps, has_gps, t_us)
-    x, P, buf, st, prm = ekf_views(ews)
-    ev = kernel_step(x, P, buf, st, prm, s, gps, use_gps, np.float64(t_us), out)
-    return bits, ev, st[S_CONV] != 0.0
+    ev = kernel_step(ews, s, gps, use_gps, np.float64(t_us), out)
+    return bits, ev, ews[W_ST + S_CONV] != 0.0
 
 
 class EstimateSource:

@@ -157,8 +157,11 @@ W_BUF = W_P + E_SIZE * E_SIZE
 W_ST = W_BUF + BUF_CAP * B_W
 W_PRM = W_ST + S_SIZE
 W_WORK = W_PRM + P_SIZE
-"""Then _predict's two 18 x 18 temporaries (F P and F P F^T), kept here instead of allocated per step."""
-W_SIZE = W_WORK + 2 * E_SIZE * E_SIZE
+"""Then scratch kept here instead of allocated per step: _predict's two 18 x 18 temporaries (F P and
+F P F^T), the output predictor's state (W_XO) and a rotation matrix (W_R)."""
+W_XO = W_WORK + 2 * E_SIZE * E_SIZE
+W_R = W_XO + X_SIZE
+W_SIZE = W_R + 9
 
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
@@ -343,22 +346,14 @@ def _propagate_into(x, gyr, acc, dt, g, R):
 
 
 @njit(cache=True, error_model="numpy")
-def _propagate(x, gyr, acc, dt, g):
-    """_propagate_into with a new R, returned with the specific force: (R, fx, fy, fz)."""
-    R = np.empty((3, 3))
-    fx, fy, fz = _propagate_into(x, gyr, acc, dt, g, R)
-    return R, fx, fy, fz
-
-
-@njit(cache=True, error_model="numpy")
-def _predict(x, P, gyr, acc, dt, prm, g, work):
+def _predict(x, P, gyr, acc, dt, prm, g, work, R):
     """Nominal step and covariance P <- F P F^T + Q, F = I + G with the sparse G of the module docstring.
 
     F P F^T is formed as M = P + G P, then M + M G^T: G has 27 non-zeros, so this costs ~1,000
     multiply-adds against ~11,700 for the two dense 18 x 18 products. work (2 x 18 x 18) holds M and
-    the result before it is copied into P.
+    the result before it is copied into P; R (3 x 3) receives the new attitude's rotation matrix.
     """
-    R, fx, fy, fz = _propagate(x, gyr, acc, dt, g)
+    fx, fy, fz = _propagate_into(x, gyr, acc, dt, g, R)
     a0 = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
     a1 = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
     a2 = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz
@@ -816,7 +811,7 @@ def kernel_step(ws, sensors, gps, has_gps, t_us, out):
     array is boxed on the way back (~0.5 us). Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
     [9:12] Euler angles (phi, theta, psi), [12:15] body rates (model body axes), [15:19] q body FRD -> NED.
     """
-    x, P, buf, st, prm, work = workspace_views(ws)
+    x, P, buf, st, prm, work, xo, R = workspace_views(ws)
     ev = 0
     g = st[S_G]
     fields = int(sensors[SENSOR_FIELDS])
@@ -890,7 +885,7 @@ def kernel_step(ws, sensors, gps, has_gps, t_us, out):
         if st[S_TILT] == 0.0:
             continue
         st[S_T_H] = e[B_T]
-        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g, work)
+        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g, work, R)
         if e[B_BAROK] != 0.0:
             _fuse_baro(x, P, st, prm, e[B_PALT])
             _lp(st, S_F_HGT, st[S_R_HGT], e[B_DT])
@@ -955,14 +950,13 @@ def kernel_step(ws, sensors, gps, has_gps, t_us, out):
     if st[S_TILT] == 0.0:
         out[15] = 1.0
         return ev
-    xo = x.copy()
+    xo[:] = x
     n = int(st[S_COUNT])
     head = int(st[S_HEAD])
-    R = np.empty((3, 3))
     for k in range(n):
         e = buf[(head + k) % BUF_CAP]
         _propagate_into(xo, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], g, R)
-    R = _rot(xo[X_Q:X_Q + 4])
+    rotation_from_quaternion(xo[X_Q], xo[X_Q + 1], xo[X_Q + 2], xo[X_Q + 3], R)  # _rot, into the scratch
     roll, pitch, yaw = _euler(R)
     fx, fy, fz = st[S_ACC] - xo[X_BA], st[S_ACC + 1] - xo[X_BA + 1], st[S_ACC + 2] - xo[X_BA + 2]
     for i in range(3):
@@ -980,9 +974,10 @@ def kernel_step(ws, sensors, gps, has_gps, t_us, out):
 
 @njit(cache=True, error_model="numpy")
 def workspace_views(ws):
-    """(x, P, buf, st, prm, work): the views of the filter's workspace (W_* layout)."""
+    """(x, P, buf, st, prm, work, xo, R): the views of the filter's workspace (W_* layout)."""
     return (ws[W_X:W_P], ws[W_P:W_BUF].reshape((E_SIZE, E_SIZE)), ws[W_BUF:W_ST].reshape((BUF_CAP, B_W)),
-            ws[W_ST:W_PRM], ws[W_PRM:W_WORK], ws[W_WORK:W_SIZE].reshape((2, E_SIZE, E_SIZE)))  # fmt: skip
+            ws[W_ST:W_PRM], ws[W_PRM:W_WORK], ws[W_WORK:W_XO].reshape((2, E_SIZE, E_SIZE)), ws[W_XO:W_R],
+            ws[W_R:W_SIZE].reshape((3, 3)))  # fmt: skip
 
 
 # ------------------------------------------------------------------ the estimator object
@@ -1019,7 +1014,7 @@ class Ekf:
         """x, P, the ring buffer, st, the parameters and scratch (W_* layout; ``workspace_views``): kernel_step's
         first argument, for a caller that runs the kernel inside its own compiled step (EstimateSource)
         and then calls ``finish``."""
-        self._x, self._P, self._buf, self._st, self._prm, _ = workspace_views(self.workspace)
+        self._x, self._P, self._buf, self._st, self._prm = workspace_views(self.workspace)[:5]
         self._x[X_Q] = 1.0
         self._P[:, :] = np.eye(E_SIZE)
         st = self._st

@@ -148,6 +148,21 @@ BUF_CAP = 512
     37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63,
     64, 65, 66, 67, 68, 69, 70, 71)
 
+P_SIZE = P_WIND_NSD + 1
+# The filter's workspace (Ekf.workspace): x, P, the ring buffer, st and the parameters side by side in one
+# array, so that a compiled caller passes the filter as one argument (each costs ~0.1-0.2 us of dispatch).
+W_X = 0
+W_P = W_X + X_SIZE
+W_BUF = W_P + E_SIZE * E_SIZE
+W_ST = W_BUF + BUF_CAP * B_W
+W_PRM = W_ST + S_SIZE
+W_WORK = W_PRM + P_SIZE
+"""Then scratch kept here instead of allocated per step: _predict's two 18 x 18 temporaries (F P and
+F P F^T), the output predictor's state (W_XO) and a rotation matrix (W_R)."""
+W_XO = W_WORK + 2 * E_SIZE * E_SIZE
+W_R = W_XO + X_SIZE
+W_SIZE = W_R + 9
+
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
 EV_YAW_ALIGNED = 2
@@ -198,27 +213,40 @@ _WGS84_E2 = 6.69437999014e-3
 
 # ------------------------------------------------------------------ quaternion helpers (w, x, y, z)
 @njit(cache=True, error_model="numpy")
+def _qmul_parts(a0, a1, a2, a3, b0, b1, b2, b3):
+    """The four numbers of the product a (x) b, without an array (the filter's updates run it per fusion)."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
 def _qmul(a, b):
     out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    out[0], out[1], out[2], out[3] = _qmul_parts(a[0], a[1], a[2], a[3], b[0], b[1], b[2], b[3])
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _qexp_parts(vx, vy, vz):
+    """_qexp's four numbers (w, x, y, z), without an array."""
+    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if ang < 1e-9:
+        d0, d1, d2, d3 = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
+    else:
+        s = math.sin(0.5 * ang) / ang
+        d0, d1, d2, d3 = math.cos(0.5 * ang), vx * s, vy * s, vz * s
+    n = math.sqrt(d0 ** 2 + d1 ** 2 + d2 ** 2 + d3 ** 2)
+    return d0 / n, d1 / n, d2 / n, d3 / n
 
 
 @njit(cache=True, error_model="numpy")
 def _qexp(vx, vy, vz):
     """The unit quaternion of the rotation vector (vx, vy, vz), rad."""
-    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
     out = np.empty(4)
-    if ang < 1e-9:
-        out[0], out[1], out[2], out[3] = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
-    else:
-        s = math.sin(0.5 * ang) / ang
-        out[0], out[1], out[2], out[3] = math.cos(0.5 * ang), vx * s, vy * s, vz * s
-    n = math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2 + out[3] ** 2)
-    return out / n
+    out[0], out[1], out[2], out[3] = _qexp_parts(vx, vy, vz)
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -318,21 +346,14 @@ def _propagate_into(x, gyr, acc, dt, g, R):
 
 
 @njit(cache=True, error_model="numpy")
-def _propagate(x, gyr, acc, dt, g):
-    """_propagate_into with a new R, returned with the specific force: (R, fx, fy, fz)."""
-    R = np.empty((3, 3))
-    fx, fy, fz = _propagate_into(x, gyr, acc, dt, g, R)
-    return R, fx, fy, fz
-
-
-@njit(cache=True, error_model="numpy")
-def _predict(x, P, gyr, acc, dt, prm, g):
+def _predict(x, P, gyr, acc, dt, prm, g, work, R):
     """Nominal step and covariance P <- F P F^T + Q, F = I + G with the sparse G of the module docstring.
 
     F P F^T is formed as M = P + G P, then M + M G^T: G has 27 non-zeros, so this costs ~1,000
-    multiply-adds against ~11,700 for the two dense 18 x 18 products.
+    multiply-adds against ~11,700 for the two dense 18 x 18 products. work (2 x 18 x 18) holds M and
+    the result before it is copied into P; R (3 x 3) receives the new attitude's rotation matrix.
     """
-    R, fx, fy, fz = _propagate(x, gyr, acc, dt, g)
+    fx, fy, fz = _propagate_into(x, gyr, acc, dt, g, R)
     a0 = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
     a1 = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
     a2 = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz
@@ -342,7 +363,8 @@ def _predict(x, P, gyr, acc, dt, prm, g):
     S[1, 0], S[1, 2] = -a2 * dt, a0 * dt
     S[2, 0], S[2, 1] = a1 * dt, -a0 * dt
     Rd = R * dt
-    M = P.copy()
+    M = work[0]
+    M[:, :] = P
     for c in range(E_SIZE):
         for i in range(3):
             th = 0.0
@@ -353,7 +375,8 @@ def _predict(x, P, gyr, acc, dt, prm, g):
             M[E_TH + i, c] += th
             M[E_V + i, c] += v
             M[E_P + i, c] += dt * P[E_V + i, c]
-    Pn = M.copy()
+    Pn = work[1]
+    Pn[:, :] = M
     for r in range(E_SIZE):
         for i in range(3):
             th = 0.0
@@ -390,20 +413,26 @@ def _predict(x, P, gyr, acc, dt, prm, g):
 
 
 @njit(cache=True, error_model="numpy")
-def _inject(x, dx):
-    """Add an error-state correction to the nominal state (attitude: left, NED-frame rotation)."""
-    dq = _qexp(dx[E_TH], dx[E_TH + 1], dx[E_TH + 2])
-    q = _qmul(dq, x[X_Q:X_Q + 4])
-    _qnormalize(q)
-    x[X_Q:X_Q + 4] = q
+def _inject(x, ph, s, innov):
+    """Add the error-state correction dx = (ph / s) innov (a scalar update's gain times its innovation)
+    to the nominal state (attitude: left, NED-frame rotation).
+
+    dx is formed element by element where it is used, in _fuse's order (k = ph / s, then k innov), and
+    the quaternion through _qexp_parts, _qmul_parts and _qnormalize's arithmetic: the same bits as with
+    the arrays, without the five a fusion used to allocate.
+    """
+    d0, d1, d2, d3 = _qexp_parts((ph[E_TH] / s) * innov, (ph[E_TH + 1] / s) * innov, (ph[E_TH + 2] / s) * innov)
+    q0, q1, q2, q3 = _qmul_parts(d0, d1, d2, d3, x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3])
+    n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)  # _qnormalize
+    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = q0 / n, q1 / n, q2 / n, q3 / n
     for i in range(3):
-        x[X_V + i] += dx[E_V + i]
-        x[X_P + i] += dx[E_P + i]
-        x[X_BG + i] += dx[E_BG + i]
-        x[X_BA + i] += dx[E_BA + i]
-    x[X_BB] += dx[E_BB]
-    x[X_W] += dx[E_W]
-    x[X_W + 1] += dx[E_W + 1]
+        x[X_V + i] += (ph[E_V + i] / s) * innov
+        x[X_P + i] += (ph[E_P + i] / s) * innov
+        x[X_BG + i] += (ph[E_BG + i] / s) * innov
+        x[X_BA + i] += (ph[E_BA + i] / s) * innov
+    x[X_BB] += (ph[E_BB] / s) * innov
+    x[X_W] += (ph[E_W] / s) * innov
+    x[X_W + 1] += (ph[E_W + 1] / s) * innov
 
 
 @njit(cache=True, error_model="numpy")
@@ -413,11 +442,11 @@ def _fuse(x, P, h, innov, r):
     s = h @ ph + r
     if not (s > 0.0):
         return
-    k = ph / s
-    _inject(x, k * innov)
+    _inject(x, ph, s, innov)
     for i in range(E_SIZE):
+        k = ph[i] / s  # the gain
         for j in range(E_SIZE):
-            P[i, j] -= k[i] * ph[j]
+            P[i, j] -= k * ph[j]
     for i in range(E_SIZE):
         if P[i, i] < 1e-12:
             P[i, i] = 1e-12
@@ -774,12 +803,15 @@ def _fuse_gps(x, P, st, prm, gps):
 
 
 @njit(cache=True, error_model="numpy")
-def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
-    """One control period (see the module docstring). Returns (output vector, event bits).
+def kernel_step(ws, sensors, gps, has_gps, t_us, out):
+    """One control period (see the module docstring) on the filter's workspace ws (W_* layout): the output
+    vector into ``out`` (19); returns the event bits.
 
-    Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
+    The caller gives ``out`` (a new array each step: the Estimate's vectors are views of it) so that no
+    array is boxed on the way back (~0.5 us). Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
     [9:12] Euler angles (phi, theta, psi), [12:15] body rates (model body axes), [15:19] q body FRD -> NED.
     """
+    x, P, buf, st, prm, work, xo, R = workspace_views(ws)
     ev = 0
     g = st[S_G]
     fields = int(sensors[SENSOR_FIELDS])
@@ -853,7 +885,7 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
         if st[S_TILT] == 0.0:
             continue
         st[S_T_H] = e[B_T]
-        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g)
+        _predict(x, P, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], prm, g, work, R)
         if e[B_BAROK] != 0.0:
             _fuse_baro(x, P, st, prm, e[B_PALT])
             _lp(st, S_F_HGT, st[S_R_HGT], e[B_DT])
@@ -914,18 +946,17 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     st[S_CONV] = 1.0 if conv else 0.0
 
     # Output predictor: the horizon state re-integrated through the buffered samples to now.
-    out = np.zeros(19)
+    out[:] = 0.0
     if st[S_TILT] == 0.0:
         out[15] = 1.0
-        return out, ev
-    xo = x.copy()
+        return ev
+    xo[:] = x
     n = int(st[S_COUNT])
     head = int(st[S_HEAD])
-    R = np.empty((3, 3))
     for k in range(n):
         e = buf[(head + k) % BUF_CAP]
         _propagate_into(xo, e[B_GYR:B_GYR + 3], e[B_ACC:B_ACC + 3], e[B_DT], g, R)
-    R = _rot(xo[X_Q:X_Q + 4])
+    rotation_from_quaternion(xo[X_Q], xo[X_Q + 1], xo[X_Q + 2], xo[X_Q + 3], R)  # _rot, into the scratch
     roll, pitch, yaw = _euler(R)
     fx, fy, fz = st[S_ACC] - xo[X_BA], st[S_ACC + 1] - xo[X_BA + 1], st[S_ACC + 2] - xo[X_BA + 2]
     for i in range(3):
@@ -938,7 +969,15 @@ def kernel_step(x, P, buf, st, prm, sensors, gps, has_gps, t_us):
     out[10] = -pitch
     out[11] = _wrap(-yaw)
     out[15:19] = xo[X_Q:X_Q + 4]
-    return out, ev
+    return ev
+
+
+@njit(cache=True, error_model="numpy")
+def workspace_views(ws):
+    """(x, P, buf, st, prm, work, xo, R): the views of the filter's workspace (W_* layout)."""
+    return (ws[W_X:W_P], ws[W_P:W_BUF].reshape((E_SIZE, E_SIZE)), ws[W_BUF:W_ST].reshape((BUF_CAP, B_W)),
+            ws[W_ST:W_PRM], ws[W_PRM:W_WORK], ws[W_WORK:W_XO].reshape((2, E_SIZE, E_SIZE)), ws[W_XO:W_R],
+            ws[W_R:W_SIZE].reshape((3, 3)))  # fmt: skip
 
 
 # ------------------------------------------------------------------ the estimator object
@@ -971,11 +1010,13 @@ class Ekf:
     """The estimator the autopilot flies on: feed ``step`` every control period, read ``Estimate``s."""
 
     def __init__(self, params: EkfParams, vehicle_g: float = 9.81) -> None:
-        self._x = np.zeros(X_SIZE)
+        self.workspace = np.zeros(W_SIZE)
+        """x, P, the ring buffer, st, the parameters and scratch (W_* layout; ``workspace_views``): kernel_step's
+        first argument, for a caller that runs the kernel inside its own compiled step (EstimateSource)
+        and then calls ``finish``."""
+        self._x, self._P, self._buf, self._st, self._prm = workspace_views(self.workspace)[:5]
         self._x[X_Q] = 1.0
-        self._P = np.eye(E_SIZE)
-        self._buf = np.zeros((BUF_CAP, B_W))
-        self._st = np.zeros(S_SIZE)
+        self._P[:, :] = np.eye(E_SIZE)
         st = self._st
         st[S_T_PREV] = -1.0
         st[S_T_FIRST] = -1.0
@@ -996,7 +1037,7 @@ class Ekf:
     def set_params(self, params: EkfParams) -> None:
         """New tuning; takes effect at the next step (a changed delay moves the horizon)."""
         self._params = params
-        self._prm = params.as_array()
+        self._prm[:] = params.as_array()
         self._status = None
         self._update_declination()
 
@@ -1045,11 +1086,12 @@ class Ekf:
             g, has = gps, True
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
-        out, ev = kernel_step(self._x, self._P, self._buf, self._st, self._prm, sensors, g, has, float(t_us))
-        return self._finish(t_us, out, ev)
+        out = np.empty(19)
+        ev = kernel_step(self.workspace, sensors, g, has, float(t_us), out)
+        return self.finish(t_us, out, ev)
 
-    def _finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:
-        """After kernel_step: the events' texts and the Estimate of its output vector."""
+    def finish(self, t_us: int, out: np.ndarray, ev: int) -> Estimate:
+        """After kernel_step on ``arrays``: the events' texts and the Estimate of its output vector."""
         self._q = out[15:19]
         self._status = None
         if ev:

@@ -160,6 +160,9 @@ def load_mission(path: str | Path) -> tuple[MissionItem, ...]:
     return tuple(load_plan_or_wpl(path)[0].items)
 
 
+TELEMETRY_BATCH_S = 0.004
+"""Wall seconds the reader lets telemetry gather between reads while no protocol exchange waits for an answer."""
+
 STATUSTEXT_CHUNK = 50
 """Characters of STATUSTEXT.text: a longer message comes in chunks of this size (MAVLink 2 id / chunk_seq)."""
 STATUSTEXT_STALE_S = 2.0
@@ -389,6 +392,11 @@ class GroundStation:
             if self._text_chunks:
                 with self._cond:
                     self._flush_text_chunks(time.monotonic() - STATUSTEXT_STALE_S)
+            if not self._subs:
+                # Telemetry in batches while no exchange waits for an answer: a reader blocked in recv is
+                # woken by every datagram, and waking a thread on another (idle) core costs the sender
+                # ~12 us of its sendto here; at 40x real time that is ~1,500 wake-ups a second.
+                time.sleep(TELEMETRY_BATCH_S)
 
     def _write_tlog(self, buf: bytes) -> None:
         with self._tlog_lock:

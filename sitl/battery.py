@@ -46,9 +46,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Mapping, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from quadcore.model.params import VehicleParams
 from quadcore.sim_params import SIM_PARAM_BY_NAME
@@ -115,6 +117,13 @@ class BatteryParams:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"BatteryParams.{name} must be > 0, got {getattr(self, name)!r}")
 
+    @cached_property
+    def kernel_args(self) -> tuple[float, ...]:
+        """The fields ``_step`` reads, as floats in its order (computed once: a step is then one call)."""
+        return (float(self.full_voltage), float(self.capacity_ah), float(self.resistance_ohm), float(self.efficiency),
+                float(self.avionics_a), float(self.rotor_drag_b), float(self.ambient_c),
+                float(self.heat_capacity_j_k), float(self.cooling_w_k))  # fmt: skip
+
     @classmethod
     def from_sim_params(cls, values: Mapping[str, float], vehicle: VehicleParams) -> BatteryParams:
         """From SIM_BATT_* values by name (missing names take their SIM_PARAMS default) and the
@@ -173,25 +182,66 @@ class BatteryReading(NamedTuple):
     """Pack temperature, degC."""
 
 
-def open_circuit_voltage(soc: float, params: BatteryParams) -> float:
-    """Resting pack voltage at a state of charge (fraction), V: the LiPo table scaled to full_voltage."""
-    cell = float(np.interp(min(max(soc, 0.0), 1.0), OCV_SOC, OCV_CELL_V))
-    return params.full_voltage * cell / CELL_FULL_V
+# The model's arithmetic is compiled (``_step``, ~1 us a call instead of ~20 us of Python for
+# np.interp, np.sum and the dataclass copies); the public functions below are its thin Python faces,
+# so that there is one implementation. Python's float semantics are kept: min(a, b) / max(a, b) are
+# written as the comparisons Python makes (for NaN and -0.0), sums in the order np.sum takes four
+# numbers, and the table lookup is np.interp's own arithmetic (``_table_cell_voltage``).
 
 
-def shaft_power(w: np.ndarray | tuple[float, ...], params: BatteryParams) -> float:
-    """Mechanical power of the rotors, W: sum of tau_Mi w_i = b w_i^3 (Eq. 6)."""
-    a = np.abs(np.asarray(w, dtype=np.float64))
-    return params.rotor_drag_b * float(np.sum(a * a * a))
+@njit(cache=True, error_model="numpy")
+def _table_cell_voltage(soc):
+    """np.interp(soc, OCV_SOC, OCV_CELL_V) with numpy's arithmetic (numpy/_core/src/multiarray/compiled_base.c:
+    the row j with x_j <= soc < x_j+1, slope * (soc - x_j) + y_j, the other end's form if that is NaN)."""
+    xp, fp = OCV_SOC, OCV_CELL_V
+    last = xp.shape[0] - 1
+    if soc != soc:
+        return soc
+    if soc < xp[0]:
+        return fp[0]
+    if soc > xp[last]:
+        return fp[last]
+    j = 0
+    while j < last and xp[j + 1] <= soc:
+        j += 1
+    if j == last or xp[j] == soc:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    v = slope * (soc - xp[j]) + fp[j]
+    if v != v:
+        v = slope * (soc - xp[j + 1]) + fp[j + 1]
+        if v != v and fp[j] == fp[j + 1]:
+            v = fp[j]
+    return v
 
 
-def load_current(ocv: float, power_w: float, params: BatteryParams) -> tuple[float, float]:
-    """(terminal voltage V, total current A) of a pack at ``ocv`` feeding ``power_w`` of electrical
-    propulsion power plus the avionics current, through the internal resistance."""
-    r = params.resistance_ohm
+@njit(cache=True, error_model="numpy")
+def _ocv(soc, full_voltage):
+    """``open_circuit_voltage``: soc clamped to [0, 1] as min(max(soc, 0.0), 1.0)."""
+    if 0.0 > soc:
+        soc = 0.0
+    if 1.0 < soc:
+        soc = 1.0
+    return full_voltage * _table_cell_voltage(soc) / CELL_FULL_V
+
+
+@njit(cache=True, error_model="numpy")
+def _shaft_power(w0, w1, w2, w3, b):
+    """``shaft_power``: b sum |w_i|^3, summed left to right as np.sum sums four numbers."""
+    a0, a1, a2, a3 = abs(w0), abs(w1), abs(w2), abs(w3)
+    return b * (((a0 * a0 * a0 + a1 * a1 * a1) + a2 * a2 * a2) + a3 * a3 * a3)
+
+
+@njit(cache=True, error_model="numpy")
+def _load_current(ocv, power_w, r, avionics_a):
+    """``load_current`` of a pack with internal resistance r (ohm) and avionics current (A)."""
     # A collapsed pack (the table's last 2 %) cannot push even the avionics current through r:
     # it gives at most ocv / 2r, which keeps the terminal voltage >= ocv / 2 >= 0.
-    i_av = min(params.avionics_a, ocv / (2.0 * r)) if r > 0.0 else params.avionics_a
+    i_av = avionics_a
+    if r > 0.0:
+        cap = ocv / (2.0 * r)
+        if cap < i_av:  # min(avionics_a, cap)
+            i_av = cap
     e = ocv - i_av * r  # the open-circuit voltage the propulsion sees
     if e <= 0.0 or power_w <= 0.0:
         i_m = 0.0
@@ -206,30 +256,68 @@ def load_current(ocv: float, power_w: float, params: BatteryParams) -> tuple[flo
     return ocv - i * r, i
 
 
+@njit(cache=True, error_model="numpy")
+def _step(consumed_ah, energy_j, temperature_c, w0, w1, w2, w3, dt, full_voltage, capacity_ah, resistance_ohm,
+          efficiency, avionics_a, rotor_drag_b, ambient_c, heat_capacity_j_k, cooling_w_k):  # fmt: skip
+    """``step`` on the state's and the parameters' fields: (consumed Ah, soc, energy J, temperature degC,
+    voltage V, current A) after it."""
+    power = _shaft_power(w0, w1, w2, w3, rotor_drag_b) / efficiency
+    unlimited = capacity_ah <= 0.0
+    if unlimited:
+        # ArduPilot SITL with SIM_BATT_CAP_AH = 0: the voltage stays at SIM_BATT_VOLTAGE.
+        volts = full_voltage
+        amps = power / volts + avionics_a
+    else:
+        soc0 = 1.0 - consumed_ah / capacity_ah
+        volts, amps = _load_current(_ocv(soc0, full_voltage), power, resistance_ohm, avionics_a)
+    consumed = consumed_ah + amps * dt / 3600.0
+    if unlimited:
+        soc = 1.0
+    else:
+        soc = 1.0 - consumed / capacity_ah
+        if 0.0 > soc:
+            soc = 0.0
+        if 1.0 < soc:
+            soc = 1.0
+    # Lumped thermal mass, exact for the step's constant Joule heat: T relaxes towards
+    # T_amb + heat / G with the time constant C / G.
+    heat = amps * amps * (0.0 if unlimited else resistance_ohm)
+    t_eq = ambient_c + heat / cooling_w_k
+    decay = math.exp(-dt * cooling_w_k / heat_capacity_j_k)
+    temp = t_eq + (temperature_c - t_eq) * decay
+    return consumed, soc, energy_j + volts * amps * dt, temp, volts, amps
+
+
+def open_circuit_voltage(soc: float, params: BatteryParams) -> float:
+    """Resting pack voltage at a state of charge (fraction), V: the LiPo table scaled to full_voltage."""
+    return _ocv(float(soc), params.full_voltage)
+
+
+def shaft_power(w: np.ndarray | tuple[float, ...], params: BatteryParams) -> float:
+    """Mechanical power of the 4 rotors at w (rad/s), W: sum of tau_Mi w_i = b w_i^3 (Eq. 6)."""
+    w0, w1, w2, w3 = (float(x) for x in w)
+    return _shaft_power(w0, w1, w2, w3, params.rotor_drag_b)
+
+
+def load_current(ocv: float, power_w: float, params: BatteryParams) -> tuple[float, float]:
+    """(terminal voltage V, total current A) of a pack at ``ocv`` feeding ``power_w`` of electrical
+    propulsion power plus the avionics current, through the internal resistance."""
+    return _load_current(float(ocv), float(power_w), params.resistance_ohm, params.avionics_a)
+
+
 def step(
     state: BatteryState, w: np.ndarray | tuple[float, ...], dt: float, params: BatteryParams
 ) -> tuple[BatteryState, BatteryReading]:
-    """Advance the pack by ``dt`` seconds with the rotors at ``w`` (rad/s, 4) over the step."""
+    """Advance the pack by ``dt`` seconds with the 4 rotors at ``w`` (rad/s) over the step."""
     if not (math.isfinite(dt) and dt >= 0.0):
         raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
-    power = shaft_power(w, params) / params.efficiency
-    unlimited = params.capacity_ah <= 0.0
-    if unlimited:
-        # ArduPilot SITL with SIM_BATT_CAP_AH = 0: the voltage stays at SIM_BATT_VOLTAGE.
-        volts = params.full_voltage
-        amps = power / volts + params.avionics_a
-    else:
-        soc0 = 1.0 - state.consumed_ah / params.capacity_ah
-        volts, amps = load_current(open_circuit_voltage(soc0, params), power, params)
-    consumed = state.consumed_ah + amps * dt / 3600.0
-    soc = 1.0 if unlimited else min(max(1.0 - consumed / params.capacity_ah, 0.0), 1.0)
-    # Lumped thermal mass, exact for the step's constant Joule heat: T relaxes towards
-    # T_amb + heat / G with the time constant C / G.
-    heat = amps * amps * (0.0 if unlimited else params.resistance_ohm)
-    t_eq = params.ambient_c + heat / params.cooling_w_k
-    decay = math.exp(-dt * params.cooling_w_k / params.heat_capacity_j_k)
-    temp = t_eq + (state.temperature_c - t_eq) * decay
-    new = replace(state, consumed_ah=consumed, soc=soc, energy_j=state.energy_j + volts * amps * dt, temperature_c=temp)
+    w0, w1, w2, w3 = (float(x) for x in w)
+    consumed, soc, energy, temp, volts, amps = _step(
+        float(state.consumed_ah), float(state.energy_j), float(state.temperature_c), w0, w1, w2, w3, float(dt),
+        *params.kernel_args,
+    )  # fmt: skip
+    # The constructor, not dataclasses.replace (which costs as much as the step): every field is new.
+    new = BatteryState(consumed_ah=consumed, soc=soc, energy_j=energy, temperature_c=temp)
     return new, BatteryReading(volts, amps, consumed * 1000.0, soc, temp)
 
 

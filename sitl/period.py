@@ -26,7 +26,7 @@ from numba import njit
 from quadcore.model import dynamics as dyn
 from quadcore.model.quadmodel import R_W, _advance
 from quadcore.wire import sim_layout as L
-from quadcore.wire.simlink import _frame_period, geodetic_constants
+from quadcore.wire.simlink import _frame_period, _hil_frame, geodetic_constants
 from quadcore.frames import GeoOrigin
 from sitl.environment import _env_step
 from sitl.sensors.suite import BLOCK as SENSOR_BLOCK
@@ -51,6 +51,13 @@ A_SIZE = A_NO_BATT + L.BATT_SIZE
 
 NOT_FINITE = -1
 """``run_period``'s result when the model's state became non-finite (nothing after the RK4 steps was done)."""
+
+CMD_OTHER = 0
+"""``rotor_commands``: the datagram is not the period's answer alone; nothing written (the general path)."""
+CMD_ADVANCE = 1
+"""``rotor_commands``: the period's commands are written, all four were in [0, 1]."""
+CMD_CLIPPED = 2
+"""``rotor_commands``: the period's commands are written, at least one was forced into [0, 1]."""
 
 if dyn.QUAT_STATE_SIZE < dyn.EULER_STATE_SIZE:
     raise ImportError("sitl.period sizes the derivative's slot for the quaternion state, the larger one")
@@ -94,3 +101,41 @@ def run_period(a, kind, x, p, env, flags, dt, n, ground, rotors, stages, wrench,
         return 0
     return _frame_period(out, cell, ids, time_usec, truth, sensors, a[A_NO_GPS : A_NO_GPS + L.GPS_SIZE],
                          a[A_NO_BATT : A_NO_BATT + L.BATT_SIZE], 0, a[A_GEO : A_GEO + 7])  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def sanitize_command(c):
+    """A rotor command forced into [0, 1] as Python's min(max(c, 0.0), 1.0) does (-0.0 stays -0.0);
+    NaN means no usable command: rotor off."""
+    if c != c:
+        return 0.0
+    if 0.0 > c:
+        c = 0.0
+    if 1.0 < c:
+        c = 1.0
+    return c
+
+
+@njit(cache=True, error_model="numpy")
+def rotor_commands(buf, n, a, time_usec, w_max):
+    """The period's rotor speed commands (rad/s) into a[A_W:], if the datagram buf[:n] is the answer awaited.
+
+    That is: exactly one good unsigned HIL_ACTUATOR_CONTROLS frame (``simlink._hil_frame``; buf is
+    ``LinkDecoder.buffer``) for the state at ``time_usec``. Controls 1..4 times w_max, each forced
+    into [0, 1] (``sanitize_command``) if any of them is outside. Returns (CMD_ADVANCE or
+    CMD_CLIPPED, the frame's mode); for any other datagram (CMD_OTHER, 0) with nothing written,
+    and the server's general path (decode, dispatch) takes it. The one datagram of nearly every
+    period so costs one compiled call, no message objects.
+    """
+    status, t, flags, c1, c2, c3, c4, mode = _hil_frame(buf, n)
+    if status != 1 or t != np.uint64(time_usec):
+        return CMD_OTHER, 0
+    code = CMD_ADVANCE
+    if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
+        code = CMD_CLIPPED
+        c1, c2, c3, c4 = sanitize_command(c1), sanitize_command(c2), sanitize_command(c3), sanitize_command(c4)
+    a[A_W] = c1 * w_max
+    a[A_W + 1] = c2 * w_max
+    a[A_W + 2] = c3 * w_max
+    a[A_W + 3] = c4 * w_max
+    return code, mode

@@ -55,7 +55,7 @@ from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 from sitl.sensors.suite import SensorParams, SensorSuite
 from sitl import period as K
-from sitl.period import NOT_FINITE, run_period
+from sitl.period import CMD_CLIPPED, CMD_OTHER, NOT_FINITE, rotor_commands, run_period, sanitize_command
 from sitl.truth import observe as _observe  # noqa: F401 - tests check the observation through the server
 from sitl.truth import truth_of_period
 
@@ -273,6 +273,7 @@ class SimServer:
         # between (sum w^3 accumulated each period; see _battery_report).
         self._batt_params = BatteryParams.from_sim_params(self.environment.param_values(), self.model.params)
         self._batt_state = BatteryState.full(self._batt_params)
+        battery_step(self._batt_state, (0.0,) * 4, 0.0, self._batt_params)  # compiled now, not at the first report
         # Since the last report: the sum over the periods of sum_i |w_i|^3, (rad/s)^3, and the number
         # of periods (accumulated by _truth_of_period).
         # The server's per-period arrays: views of one array (sitl.period's A_* layout), the one
@@ -288,6 +289,9 @@ class SimServer:
         )
         self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID, config.home)
         self.decoder = LinkDecoder()
+        # The period's command check, and the general path's clipping, compiled now (n = 0: no frame).
+        rotor_commands(self.decoder.buffer, 0, self._arena, 0, 0.0)
+        sanitize_command(0.0)
         self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
         self._log = _TruthLog() if config.log_path is not None else None
 
@@ -417,9 +421,10 @@ class SimServer:
         set_receive_timeout(sock, RESEND_INTERVAL_S)
         # Received into the decoder's buffer: its fast path reads it in place, no bytes object a period.
         decoder = self.decoder
-        recv, rx = sock.recvfrom_into, decoder.rx
+        recv, rx, buf = sock.recvfrom_into, decoder.rx, decoder.buffer
         clock = time.perf_counter_ns
-        stats = self.stats
+        stats, counters = self.stats, self.counters
+        arena, w_cmd = self._arena, self._w_cmd
         resend_ns = int(RESEND_INTERVAL_S * 1e9)
         while not self._stopping:
             t0 = clock()
@@ -432,6 +437,19 @@ class SimServer:
             t1 = clock()
             stats.wait_ns += t1 - t0
             if n >= 0:
+                # The period's datagram, nearly every one: the autopilot's answer to the state, checked
+                # and turned into rotor speeds in one compiled call; what that call does is what
+                # _dispatch and _on_controls do with it. Anything else (a new peer, a hold, a stale
+                # or bad frame, parameter or command traffic) takes the general path.
+                if addr == self._peer and not self._holding():
+                    code, mode = rotor_commands(buf, n, arena, self._time_usec, self._w_max)
+                    if code != CMD_OTHER:
+                        counters.datagrams += 1
+                        if code == CMD_CLIPPED:
+                            counters.clipped += 1
+                        self._t_mark = t1
+                        self._advance(w_cmd, armed=(mode & ARMED_FLAG) != 0)
+                        continue  # the state was just sent: no re-send due
                 ignored = decoder.ignored  # (a stray packet is told from a valid but unused message by it)
                 self._dispatch(decoder.decode_received(n), addr, t1, ignored)
             if self._peer is not None and clock() - self._last_send_ns >= resend_ns:
@@ -478,7 +496,7 @@ class SimServer:
         c1, c2, c3, c4 = msg.controls
         if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
             self.counters.clipped += 1
-            c1, c2, c3, c4 = (_sanitize(c) for c in msg.controls)
+            c1, c2, c3, c4 = (sanitize_command(c) for c in msg.controls)
         w, w_max = self._w_cmd, self._w_max
         w[0] = c1 * w_max
         w[1] = c2 * w_max
@@ -852,13 +870,6 @@ def _sensor_param_names() -> frozenset[str]:
         if SensorParams.from_sim_params({d.name: other}) != base:
             names.append(d.name)
     return frozenset(names)
-
-
-def _sanitize(c: float) -> float:
-    """A rotor command forced into [0, 1]; NaN means no usable command: rotor off."""
-    if c != c:
-        return 0.0
-    return min(max(c, 0.0), 1.0)
 
 
 def install_signal_handlers(server: SimServer) -> None:

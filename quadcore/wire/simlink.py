@@ -614,10 +614,12 @@ class LinkDecoder:
         """Datagrams, or parts of them, dropped as not valid MAVLink (bad prefix, CRC, length, truncated)."""
         self.ignored = 0
         """Valid messages the SITL has no use for (HEARTBEAT, other ids, ...)."""
-        self._buf = np.zeros(RX_SIZE + _HIL_SCRATCH, np.uint8)
-        self.rx = memoryview(self._buf)[:RX_SIZE]
+        self.buffer = np.zeros(RX_SIZE + _HIL_SCRATCH, np.uint8)
+        """The array under ``rx`` and the fast path's scratch after it, as ``_hil_frame`` reads it
+        (a compiled caller may check the period's frame in place: ``sitl.period.rotor_commands``)."""
+        self.rx = memoryview(self.buffer)[:RX_SIZE]
         """Receive a datagram into this (``socket.recvfrom_into``), then ``decode_received`` its length."""
-        _hil_frame(self._buf, 0)  # load the compiled check now, not on the first datagram
+        _hil_frame(self.buffer, 0)  # load the compiled check now, not on the first datagram
 
     def decode(self, data: bytes) -> list[Incoming]:
         """The messages of one datagram that the SITL acts on, in order."""
@@ -631,14 +633,14 @@ class LinkDecoder:
         """``decode`` of the n bytes received into ``rx``."""
         # Fast path, the datagram of every period: one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS frame,
         # checked and read in one compiled call.
-        status, t, flags, c1, c2, c3, c4, mode = _hil_frame(self._buf, n)
+        status, t, flags, c1, c2, c3, c4, mode = _hil_frame(self.buffer, n)
         if status > 0:
             # tuple.__new__: the NamedTuple without its Python-level __new__ (a third of this path's time).
             return [_new_tuple(ActuatorControls, (t, (c1, c2, c3, c4), mode, flags))]
         if status < 0:
             self.malformed += 1
             return []
-        return self._decode_general(self._buf[:n].tobytes())
+        return self._decode_general(self.buffer[:n].tobytes())
 
     def _decode_general(self, data: bytes) -> list[Incoming]:
         parser = mavlink.MAVLink(None)

@@ -72,16 +72,18 @@ def arena(home: GeoOrigin) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def run_period(a, kind, x, p, env, flags, dt, n, ground, rotors, stages, wrench, scratch,
-               turb, env_noise, env_row, env_k, env_parts, sens_k, sens_noise, sens_q, sens_st, ring, modes,
-               stuck_valid, period, integrate, off, time_usec, out, cell, ids, frame):  # fmt: skip
+def run_period(a, x, p, env_row, sens_k, integrate, off, time_usec, frame,
+               kind, env, flags, dt, n, ground, rotors, stages, wrench, scratch, turb, env_noise, env_k, env_parts,
+               sens_noise, sens_q, sens_st, ring, modes, stuck_valid, period, out, cell, ids):  # fmt: skip
     """One control period; returns the framed datagram's length (frame), 0 (not framed) or NOT_FINITE.
 
-    a: the A_* arena; kind .. wrench: QuadModel's ``_advance`` inputs (the commands are a[A_W:]);
-    scratch: its derivative buffer; turb .. env_parts: the environment's kernel inputs (env_row -1:
-    no random numbers yet); sens_k .. stuck_valid: the sensors' (period index, arrays); period (s),
-    integrate, off: ``truth_of_period``'s; time_usec .. ids: ``_frame_period``'s for the new state
-    at time_usec (framed with neither HIL_GPS nor BATTERY_STATUS, only if ``frame``).
+    First what changes from period to period, then what is fixed for the objects' life (the
+    server passes that part as one tuple): a: the A_* arena; x, p, kind .. wrench: QuadModel's
+    ``_advance`` inputs (the commands are a[A_W:]); scratch: its derivative buffer; env_row, turb ..
+    env_parts: the environment's kernel inputs (env_row -1: no random numbers yet); sens_k,
+    sens_noise .. stuck_valid: the sensors' (period index, arrays); period (s), integrate, off:
+    ``truth_of_period``'s; time_usec, out, cell, ids: ``_frame_period``'s for the new state at
+    time_usec (framed with neither HIL_GPS nor BATTERY_STATUS, only if ``frame``).
     """
     w_cmd = a[A_W : A_W + 4]
     _env_step(turb, env_noise, max(env_row, 0), env_row >= 0, x[0:3], x[3:6], period, env_k, env, env_parts)

@@ -313,8 +313,14 @@ class SimServer:
         model = self.model
         rotors, stages, wrench = model.kernel_arrays
         self._m = (model.kind, model.env, model.flags, model.dt, self._substeps, model.ground, rotors, stages, wrench,
-                   model.scratch, *self.environment.kernel_arrays, *self.sensors.kernel_arrays,
+                   model.scratch, *self.environment.kernel_arrays, *self.sensors.kernel_arrays, self._period_s,
                    *self.encoder.kernel_arrays)  # fmt: skip
+        # The period's kernel loaded (from numba's cache, or compiled) now, not in the flight's first
+        # period, where it stalled the lockstep pair for a few hundred ms: one call on copies of its
+        # arrays, so that nothing of the simulation moves.
+        scratch = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731
+        run_period(self._arena.copy(), model.x.copy(), model.p.copy(), -1, 0, False, 0, 0, True,
+                   *(scratch(v) for v in self._m))  # fmt: skip
         self._imu_prev_us = -1
         self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
         self._R = a[K.A_R : K.A_R + 9].reshape(3, 3)  # a view (the arena is contiguous)
@@ -536,11 +542,9 @@ class SimServer:
         # The datagram is framed in the kernel unless a fix or a battery report is to go in it.
         battery_due = steps % self._batt_every == 0
         frame = not (battery_due or sensors.fix_due(now_us))
-        model, m = self.model, self._m
-        n = run_period(self._arena, m[0], model.x, model.p, m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9],
-                       m[10], m[11], row, m[12], m[13], k, m[14], m[15], m[16], m[17], m[18], m[19],
-                       self._period_s, self._imu_prev_us == t_us, self._motors_off, now_us, m[20], m[21], m[22],
-                       frame)  # fmt: skip
+        model = self.model
+        n = run_period(self._arena, model.x, model.p, row, k, self._imu_prev_us == t_us, self._motors_off, now_us, frame,
+                       *self._m)  # fmt: skip
         model.advanced(self._substeps, n != NOT_FINITE)  # raises if the state is no longer finite
         # (The counters' and stats' step counts are written on close: no field writes a period.)
         self._steps = steps

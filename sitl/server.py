@@ -184,7 +184,8 @@ class PeriodStats:
     wait_ns: int = 0
     """Blocked in the receive (waiting for the autopilot), including the receive itself."""
     decode_ns: int = 0
-    """Decoding the datagram and dispatching its messages, up to the period's work."""
+    """Checking the datagram, up to the period's work: for the period's answer one compiled call
+    (sitl.period.rotor_commands), for anything else decoding it and dispatching its messages."""
     plant_ns: int = 0
     """Scenario, environment, the model's RK4 steps, the period's truth and sensors, and (on the
     periods without a fix or a battery report) the datagram's framing: one compiled call (sitl.period)."""
@@ -669,8 +670,8 @@ class SimServer:
     def _battery_report(self) -> np.ndarray:
         """Step the battery over the periods since the last report; the BATT vector of its reading.
 
-        One step of ``sitl.battery.step`` per report (10 Hz), not per period: the step costs ~20 us
-        of Python, a fifth of the lockstep budget. Its load is the mean shaft power of the periods
+        One step of ``sitl.battery.step`` per report (10 Hz), not per period: compiled, the step
+        still costs a few us of Python around its kernel (it was ~20 us before). Its load is the mean shaft power of the periods
         in between (the rotors at w_eq, with 4 w_eq^3 = the mean of sum_i |w_i|^3, give exactly it),
         so the charge and energy drawn are those of the mean power; the current's curvature in the
         power within a 0.1 s window is all that is lost (I = P / E + R P^2 / E^3 + ...).

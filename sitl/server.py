@@ -55,7 +55,7 @@ from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 from sitl.sensors.suite import SensorParams, SensorSuite
 from sitl import period as K
-from sitl.period import NOT_FINITE, run_period
+from sitl.period import CMD_CLIPPED, CMD_OTHER, NOT_FINITE, rotor_commands, run_period, sanitize_command
 from sitl.truth import observe as _observe  # noqa: F401 - tests check the observation through the server
 from sitl.truth import truth_of_period
 
@@ -184,7 +184,8 @@ class PeriodStats:
     wait_ns: int = 0
     """Blocked in the receive (waiting for the autopilot), including the receive itself."""
     decode_ns: int = 0
-    """Decoding the datagram and dispatching its messages, up to the period's work."""
+    """Checking the datagram, up to the period's work: for the period's answer one compiled call
+    (sitl.period.rotor_commands), for anything else decoding it and dispatching its messages."""
     plant_ns: int = 0
     """Scenario, environment, the model's RK4 steps, the period's truth and sensors, and (on the
     periods without a fix or a battery report) the datagram's framing: one compiled call (sitl.period)."""
@@ -273,6 +274,7 @@ class SimServer:
         # between (sum w^3 accumulated each period; see _battery_report).
         self._batt_params = BatteryParams.from_sim_params(self.environment.param_values(), self.model.params)
         self._batt_state = BatteryState.full(self._batt_params)
+        battery_step(self._batt_state, (0.0,) * 4, 0.0, self._batt_params)  # compiled now, not at the first report
         # Since the last report: the sum over the periods of sum_i |w_i|^3, (rad/s)^3, and the number
         # of periods (accumulated by _truth_of_period).
         # The server's per-period arrays: views of one array (sitl.period's A_* layout), the one
@@ -288,6 +290,9 @@ class SimServer:
         )
         self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID, config.home)
         self.decoder = LinkDecoder()
+        # The period's command check, and the general path's clipping, compiled now (n = 0: no frame).
+        rotor_commands(self.decoder.buffer, 0, self._arena, 0, 0.0)
+        sanitize_command(0.0)
         self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
         self._log = _TruthLog() if config.log_path is not None else None
 
@@ -309,8 +314,14 @@ class SimServer:
         model = self.model
         rotors, stages, wrench = model.kernel_arrays
         self._m = (model.kind, model.env, model.flags, model.dt, self._substeps, model.ground, rotors, stages, wrench,
-                   model.scratch, *self.environment.kernel_arrays, *self.sensors.kernel_arrays,
+                   model.scratch, *self.environment.kernel_arrays, *self.sensors.kernel_arrays, self._period_s,
                    *self.encoder.kernel_arrays)  # fmt: skip
+        # The period's kernel loaded (from numba's cache, or compiled) now, not in the flight's first
+        # period, where it stalled the lockstep pair for a few hundred ms: one call on copies of its
+        # arrays, so that nothing of the simulation moves.
+        scratch = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731
+        run_period(self._arena.copy(), model.x.copy(), model.p.copy(), -1, 0, False, 0, 0, True,
+                   *(scratch(v) for v in self._m))  # fmt: skip
         self._imu_prev_us = -1
         self._t_mark = 0  # perf_counter_ns at which the datagram being handled arrived (PeriodStats)
         self._R = a[K.A_R : K.A_R + 9].reshape(3, 3)  # a view (the arena is contiguous)
@@ -417,9 +428,10 @@ class SimServer:
         set_receive_timeout(sock, RESEND_INTERVAL_S)
         # Received into the decoder's buffer: its fast path reads it in place, no bytes object a period.
         decoder = self.decoder
-        recv, rx = sock.recvfrom_into, decoder.rx
+        recv, rx, buf = sock.recvfrom_into, decoder.rx, decoder.buffer
         clock = time.perf_counter_ns
-        stats = self.stats
+        stats, counters = self.stats, self.counters
+        arena, w_cmd = self._arena, self._w_cmd
         resend_ns = int(RESEND_INTERVAL_S * 1e9)
         while not self._stopping:
             t0 = clock()
@@ -432,6 +444,19 @@ class SimServer:
             t1 = clock()
             stats.wait_ns += t1 - t0
             if n >= 0:
+                # The period's datagram, nearly every one: the autopilot's answer to the state, checked
+                # and turned into rotor speeds in one compiled call; what that call does is what
+                # _dispatch and _on_controls do with it. Anything else (a new peer, a hold, a stale
+                # or bad frame, parameter or command traffic) takes the general path.
+                if addr == self._peer and not self._holding():
+                    code, mode = rotor_commands(buf, n, arena, self._time_usec, self._w_max)
+                    if code != CMD_OTHER:
+                        counters.datagrams += 1
+                        if code == CMD_CLIPPED:
+                            counters.clipped += 1
+                        self._t_mark = t1
+                        self._advance(w_cmd, armed=(mode & ARMED_FLAG) != 0)
+                        continue  # the state was just sent: no re-send due
                 ignored = decoder.ignored  # (a stray packet is told from a valid but unused message by it)
                 self._dispatch(decoder.decode_received(n), addr, t1, ignored)
             if self._peer is not None and clock() - self._last_send_ns >= resend_ns:
@@ -478,7 +503,7 @@ class SimServer:
         c1, c2, c3, c4 = msg.controls
         if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
             self.counters.clipped += 1
-            c1, c2, c3, c4 = (_sanitize(c) for c in msg.controls)
+            c1, c2, c3, c4 = (sanitize_command(c) for c in msg.controls)
         w, w_max = self._w_cmd, self._w_max
         w[0] = c1 * w_max
         w[1] = c2 * w_max
@@ -518,11 +543,9 @@ class SimServer:
         # The datagram is framed in the kernel unless a fix or a battery report is to go in it.
         battery_due = steps % self._batt_every == 0
         frame = not (battery_due or sensors.fix_due(now_us))
-        model, m = self.model, self._m
-        n = run_period(self._arena, m[0], model.x, model.p, m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9],
-                       m[10], m[11], row, m[12], m[13], k, m[14], m[15], m[16], m[17], m[18], m[19],
-                       self._period_s, self._imu_prev_us == t_us, self._motors_off, now_us, m[20], m[21], m[22],
-                       frame)  # fmt: skip
+        model = self.model
+        n = run_period(self._arena, model.x, model.p, row, k, self._imu_prev_us == t_us, self._motors_off, now_us, frame,
+                       *self._m)  # fmt: skip
         model.advanced(self._substeps, n != NOT_FINITE)  # raises if the state is no longer finite
         # (The counters' and stats' step counts are written on close: no field writes a period.)
         self._steps = steps
@@ -647,8 +670,8 @@ class SimServer:
     def _battery_report(self) -> np.ndarray:
         """Step the battery over the periods since the last report; the BATT vector of its reading.
 
-        One step of ``sitl.battery.step`` per report (10 Hz), not per period: the step costs ~20 us
-        of Python, a fifth of the lockstep budget. Its load is the mean shaft power of the periods
+        One step of ``sitl.battery.step`` per report (10 Hz), not per period: compiled, the step
+        still costs a few us of Python around its kernel (it was ~20 us before). Its load is the mean shaft power of the periods
         in between (the rotors at w_eq, with 4 w_eq^3 = the mean of sum_i |w_i|^3, give exactly it),
         so the charge and energy drawn are those of the mean power; the current's curvature in the
         power within a 0.1 s window is all that is lost (I = P / E + R P^2 / E^3 + ...).
@@ -852,13 +875,6 @@ def _sensor_param_names() -> frozenset[str]:
         if SensorParams.from_sim_params({d.name: other}) != base:
             names.append(d.name)
     return frozenset(names)
-
-
-def _sanitize(c: float) -> float:
-    """A rotor command forced into [0, 1]; NaN means no usable command: rotor off."""
-    if c != c:
-        return 0.0
-    return min(max(c, 0.0), 1.0)
 
 
 def install_signal_handlers(server: SimServer) -> None:

@@ -758,10 +758,13 @@ class GroundStation:
         if self._sim_time >= hold_s:  # a message stamped at the hold itself: the clock cannot pass it
             return hold_s
         still_since, last = time.monotonic(), self._sim_time
-        while time.monotonic() - still_since < 0.3:  # wall clock by design: the sim clock has stopped
-            time.sleep(0.05)
-            if self._sim_time != last:
-                still_since, last = time.monotonic(), self._sim_time
+        with self._cond:
+            while time.monotonic() - still_since < 0.3:  # wall clock by design: the sim clock has stopped
+                if self._sim_time >= hold_s:  # the message stamped at the hold came after all
+                    break
+                self._cond.wait(0.05)
+                if self._sim_time != last:
+                    still_since, last = time.monotonic(), self._sim_time
         return hold_s
 
     def release_hold(self) -> None:

@@ -309,6 +309,7 @@ class GroundStation:
         self._text_chunks: dict[int, TextChunks] = {}
         self._home: GeoOrigin | None = None
         self._health = 0  # SYS_STATUS onboard_control_sensors_health
+        self._health_t = 0.0  # simulated time of the SYS_STATUS that last changed it
         self._origin: GeoOrigin | None = None
         self._capabilities: int | None = None
         self._param_types: dict[str, int] = {}
@@ -453,7 +454,12 @@ class GroundStation:
             self._landed_state = int(msg.landed_state)
             self._note("landed", int(msg.landed_state))
         elif mtype == "SYS_STATUS":
-            self._health = int(msg.onboard_control_sensors_health)
+            health = int(msg.onboard_control_sensors_health)
+            if health != self._health:
+                # Stamped as it arrives: a waiter looks only after the reader's batch, when the clock
+                # may have gone on (TELEMETRY_BATCH_S of wall time is ~0.2 s simulated at 50x).
+                self._health_t = self._sim_time
+            self._health = health
         elif mtype == "HOME_POSITION":
             self._home = _origin_or_none(msg.latitude, msg.longitude, msg.altitude)
         elif mtype == "GPS_GLOBAL_ORIGIN":

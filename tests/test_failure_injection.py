@@ -57,6 +57,12 @@ def health(g: GroundStation) -> int:
     return g._health  # noqa: SLF001 - see the docstring
 
 
+def health_time(g: GroundStation) -> float:
+    """Simulated time of the SYS_STATUS that last changed the health bits (the station reads telemetry
+    in batches: its clock when a waiter looks may be a batch later)."""
+    return g._health_t  # noqa: SLF001 - as health()
+
+
 def inject(g: GroundStation, unit: int, kind: int, instance: int = 1) -> int | None:
     """MAV_CMD_INJECT_FAILURE (param1 unit, param2 type, param3 instance); the COMMAND_ACK result."""
     return g.command_long(INJECT, unit, kind, instance, check=False)
@@ -139,7 +145,7 @@ def test_sensor_off_on_the_ground(ground: VehicleProcesses, unit: int) -> None:
     n = len(g.statustexts)
     assert inject(g, unit, OFF) == ACCEPTED
     t_inject = g.sim_time()
-    t_clear = g.wait_until(lambda: not health(g) & bit and g._sim_time, 5.0, f"{name} health bit clear")  # noqa: SLF001
+    t_clear = g.wait_until(lambda: not health(g) & bit and health_time(g), 5.0, f"{name} health bit clear")
     t_text, severity, text = wait_text(g, n, f"{name} failed", 5.0, f"{name} failure STATUSTEXT")
     print(f"{name} OFF: health bit clear after {t_clear - t_inject:.3f} s, text after {t_text - t_inject:.3f} s: {text!r}")
     assert t_clear - t_inject <= DETECT_S
@@ -157,7 +163,7 @@ def test_sensor_off_on_the_ground(ground: VehicleProcesses, unit: int) -> None:
     n = len(g.statustexts)
     assert inject(g, unit, OK) == ACCEPTED
     t_ok = g.sim_time()
-    t_set = g.wait_until(lambda: health(g) & bit and g._sim_time, 5.0, f"{name} health bit set again")  # noqa: SLF001
+    t_set = g.wait_until(lambda: health(g) & bit and health_time(g), 5.0, f"{name} health bit set again")
     back = "GPS regained" if name == "GPS" else f"{name} recovered"
     wait_text(g, n, back, 5.0, f"{name} recovery STATUSTEXT")
     print(f"{name} OK: health bit back after {t_set - t_ok:.3f} s")
@@ -185,7 +191,7 @@ def test_garbage_is_implausible(ground: VehicleProcesses, unit: int) -> None:
     n = len(g.statustexts)
     assert inject(g, unit, GARBAGE) == ACCEPTED
     t0 = g.sim_time()
-    t_clear = g.wait_until(lambda: not health(g) & bit and g._sim_time, 5.0, f"{name} garbage detected")  # noqa: SLF001
+    t_clear = g.wait_until(lambda: not health(g) & bit and health_time(g), 5.0, f"{name} garbage detected")
     wait_text(g, n, f"{name} failed: implausible data", 5.0, "the garbage STATUSTEXT")
     print(f"{name} GARBAGE: health bit clear after {t_clear - t0:.3f} s")
     assert t_clear - t0 <= DETECT_S

@@ -195,7 +195,7 @@ def test_warm_marker_follows_the_fingerprint(tmp_path, monkeypatch):
     warmup.mark_warm()
     assert warmup.cache_is_warm()
     sources = warmup.kernel_sources()
-    assert any(p.name == "allocation.py" for p in sources) and any(p.name == "server.py" for p in sources)
+    assert any(p.name == "allocation.py" for p in sources) and any(p.name == "period.py" for p in sources)
     first = warmup.fingerprint()
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "elsewhere"))  # another cache: compiles again
     assert warmup.fingerprint() != first and not warmup.cache_is_warm()

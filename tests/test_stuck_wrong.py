@@ -18,8 +18,8 @@ from quadcore.frames import DEFAULT_HOME
 from quadcore.sim_params import SIM_PARAM_BY_NAME
 from sitl.sensors.suite import SensorParams, SensorSuite
 from tests.test_failure_injection import (
-    ALL_SENSOR_BITS, SENSORS, _all_healthy, _hover_truth, enable_failures, health, inject, start_vehicle,
-    wait_text,
+    ALL_SENSOR_BITS, SENSORS, _all_healthy, _hover_truth, enable_failures, health, health_time, inject,
+    start_vehicle, wait_text,
 )  # fmt: skip
 
 mavlink = mavutil.mavlink
@@ -119,7 +119,7 @@ def _fail_and_recover(g, unit: int, kind: int, why: str, detect_s: float) -> Non
     n = len(g.statustexts)
     assert inject(g, unit, kind) == ACCEPTED
     t0 = g.sim_time()
-    t_clear = g.wait_until(lambda: not health(g) & bit and g._sim_time, detect_s + 2.0, f"{name} bit clear")  # noqa: SLF001
+    t_clear = g.wait_until(lambda: not health(g) & bit and health_time(g), detect_s + 2.0, f"{name} bit clear")
     t_text, severity, text = wait_text(g, n, f"{name} failed: {why}", detect_s + 2.0, f"{name} STATUSTEXT")
     print(f"{name} {why}: bit clear after {t_clear - t0:.3f} s, text after {t_text - t0:.3f} s")
     assert t_clear - t0 <= detect_s and t_text - t0 <= detect_s
@@ -128,7 +128,7 @@ def _fail_and_recover(g, unit: int, kind: int, why: str, detect_s: float) -> Non
     n = len(g.statustexts)
     assert inject(g, unit, OK) == ACCEPTED
     t_ok = g.sim_time()
-    t_set = g.wait_until(lambda: health(g) & bit and g._sim_time, 5.0, f"{name} bit set again")  # noqa: SLF001
+    t_set = g.wait_until(lambda: health(g) & bit and health_time(g), 5.0, f"{name} bit set again")
     wait_text(g, n, "GPS regained" if name == "GPS" else f"{name} recovered", 5.0, f"{name} recovery STATUSTEXT")
     print(f"{name} OK: bit back after {t_set - t_ok:.3f} s")
     assert t_set - t_ok <= 2.0

@@ -556,6 +556,11 @@ class AutopilotApp:
         msgs = self.links.read(sock, link)
         for msg in msgs:
             self._dispatch_msg(msg, link)
+        if msgs:
+            try:
+                self.telemetry.flush_events()
+            except Exception:  # noqa: BLE001 - as the step's telemetry
+                self._duty_failed("telemetry")
         self.stats.gcs_msgs += len(msgs)
         self.stats.gcs_ns += perf() - t0
 

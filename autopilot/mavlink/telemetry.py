@@ -314,6 +314,14 @@ class Telemetry:
                 nxt = due
         self._next_due = nxt
 
+    def flush_events(self) -> None:
+        """Send what the flight controller's events call for now, not at the next control step: a
+        command's HEARTBEAT (armed, the new mode) reaches the ground station at once even while the
+        simulation holds or crawls, as a vehicle answers on its own clock."""
+        events = self.flight.drain_events()
+        if events:
+            self._on_events(events)
+
     def wall_tick(self) -> None:
         """Wall-clock fallback: HEARTBEAT + SYS_STATUS while the simulation stalls or crawls (and the
         flight controller's events, e.g. a refusal's text, which would otherwise wait for the next step)."""

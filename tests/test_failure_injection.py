@@ -195,12 +195,10 @@ def test_garbage_is_implausible(ground: VehicleProcesses, unit: int) -> None:
     wait_text(g, n, f"{name} failed: implausible data", 5.0, "the garbage STATUSTEXT")
     print(f"{name} GARBAGE: health bit clear after {t_clear - t0:.3f} s")
     assert t_clear - t0 <= DETECT_S
-    samples = []
-    end = g.sim_time() + 3.0
-    while g.sim_time() < end:  # three seconds of garbage: the bit never comes back
-        samples.append(bool(health(g) & bit))
-        time.sleep(0.01)
-    assert not any(samples), f"{name} reported healthy during garbage in {sum(samples)} of {len(samples)} looks"
+    t_garbage = g.sim_time()
+    g.run_for(3.0)  # three seconds of garbage: the bit never comes back, in any SYS_STATUS
+    back = [t for t, h in g.health_changes(t_garbage) if h & bit]
+    assert not back and not health(g) & bit, f"{name} reported healthy during garbage at {back}"
     assert inject(g, unit, OK) == ACCEPTED
     g.wait_until(lambda: health(g) & bit, 5.0, f"{name} healthy after OK")
 
@@ -234,20 +232,19 @@ def test_intermittent_drops_in_and_out(ground: VehicleProcesses, unit: int) -> N
     enable_failures(g)
     _all_healthy(g)
     n = len(g.statustexts)
+    t0 = g.sim_time()
     assert inject(g, unit, INTERMITTENT) == ACCEPTED
-    changes, prev = 0, True
-    end = g.sim_time() + 10.0
-    while g.sim_time() < end:
-        ok = bool(health(g) & bit)
-        changes += ok != prev
-        prev = ok
-        time.sleep(0.005)
+    g.run_for(10.0)
+    t_ok = g.sim_time()
     assert inject(g, unit, OK) == ACCEPTED
+    # Every SYS_STATUS (20 Hz simulated) that changed the bit, as the station received them.
+    states = [True] + [bool(h & bit) for t, h in g.health_changes(t0) if t <= t_ok]
+    changes = sum(a != b for a, b in zip(states, states[1:]))
     g.wait_until(lambda: health(g) & bit, 5.0, f"{name} healthy after OK")
     texts = [t for _, _, t in texts_after(g, n)]
     failed = sum(f"{name} failed" in t for t in texts)
     recovered = sum(f"{name} recovered" in t for t in texts)
-    print(f"{name} INTERMITTENT: {changes} health changes seen at 20 Hz, {failed} failed / {recovered} recovered texts in 10 s")
+    print(f"{name} INTERMITTENT: {changes} health changes in SYS_STATUS (20 Hz), {failed} failed / {recovered} recovered texts in 10 s")
     # Dropouts are announced when they outlast the unit's timeout (gyro 0.1 s, baro 0.5 s): with a
     # mean of 0.5 s off, about 9 of the gyro's ~10 dropouts in 10 s do, and 3.7 of the baro's
     # (e^-1 of them; when the chain starts depends on the step the command lands on).

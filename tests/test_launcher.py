@@ -47,7 +47,9 @@ def test_lock_file_exists_only_while_the_instance_is_reserved():
 
 
 def test_a_lock_file_left_by_a_killed_process_is_taken_over_and_removed():
-    instance = free_instance(210)
+    # Free ports are not enough: a launcher in the other test worker may hold the instance's lock
+    # while its processes start, and overwriting its file here would make the takeover fail.
+    instance = next(i for i in range(210, 250) if instance_is_free(i) and not lock_path(i).exists())
     path = lock_path(instance)
     path.write_bytes(b"")  # what a SIGKILLed holder leaves: the file, no lock
     lock = _InstanceLock(instance)

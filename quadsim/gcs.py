@@ -19,7 +19,6 @@ The vehicle's identity is PX4's (docs/conventions.md): HEARTBEAT autopilot 12, P
 from __future__ import annotations
 
 import math
-from collections import deque
 import os
 import queue
 import struct
@@ -161,8 +160,6 @@ def load_mission(path: str | Path) -> tuple[MissionItem, ...]:
     return tuple(load_plan_or_wpl(path)[0].items)
 
 
-HEALTH_HISTORY = 1000
-"""SYS_STATUS health changes kept (``health_changes``), the newest last."""
 TELEMETRY_BATCH_S = 0.004
 """Wall seconds the reader lets telemetry gather between reads while no protocol exchange waits for an answer."""
 
@@ -312,8 +309,6 @@ class GroundStation:
         self._text_chunks: dict[int, TextChunks] = {}
         self._home: GeoOrigin | None = None
         self._health = 0  # SYS_STATUS onboard_control_sensors_health
-        self._health_t = 0.0  # simulated time of the SYS_STATUS that last changed it
-        self._health_changes: deque[tuple[float, int]] = deque(maxlen=HEALTH_HISTORY)  # (sim time, bits)
         self._origin: GeoOrigin | None = None
         self._capabilities: int | None = None
         self._param_types: dict[str, int] = {}
@@ -458,14 +453,8 @@ class GroundStation:
             self._landed_state = int(msg.landed_state)
             self._note("landed", int(msg.landed_state))
         elif mtype == "SYS_STATUS":
-            health = int(msg.onboard_control_sensors_health)
-            if health != self._health:
-                # Stamped as it arrives: a waiter looks only after the reader's batch, when the clock
-                # may have gone on (TELEMETRY_BATCH_S of wall time is ~0.2 s simulated at 50x), and
-                # kept: two changes within one batch are both seen.
-                self._health_t = self._sim_time
-                self._health_changes.append((self._sim_time, health))
-            self._health = health
+            self._health = int(msg.onboard_control_sensors_health)
+            self._note("health", self._health)
         elif mtype == "HOME_POSITION":
             self._home = _origin_or_none(msg.latitude, msg.longitude, msg.altitude)
         elif mtype == "GPS_GLOBAL_ORIGIN":
@@ -502,7 +491,9 @@ class GroundStation:
                 self._emit_text(chunks.severity, join_text_chunks(chunks) + "...")
 
     def _note(self, kind: str, value: int) -> None:
-        """Record a change of the vehicle's armed state, current mission item or landed state."""
+        """Record a change of the vehicle's armed state, current mission item, landed state or health,
+        stamped as it arrives (a waiter looks only after the reader's batch, TELEMETRY_BATCH_S of wall
+        time, ~0.2 s simulated at 50x: the timeline keeps each change and when it came)."""
         if self._last_noted.get(kind) != value:
             self._last_noted[kind] = value
             self._timeline.append((self._sim_time, kind, value))
@@ -579,7 +570,8 @@ class GroundStation:
     @property
     def timeline(self) -> list[tuple[float, str, int]]:
         """(sim time s, kind, value) of each change: "armed" (0/1), "current" (MISSION_CURRENT.seq),
-        "landed" (MAV_LANDED_STATE). "current" restarts at each mission upload."""
+        "landed" (MAV_LANDED_STATE), "health" (SYS_STATUS onboard_control_sensors_health). "current"
+        restarts at each mission upload."""
         with self._cond:
             return list(self._timeline)
 
@@ -746,12 +738,6 @@ class GroundStation:
                 if time.monotonic() > end:
                     raise VehicleTimeout(f"the vehicle's HEARTBEAT does not show {what} after {timeout_wall:g} s")
                 self._cond.wait(0.1)
-
-    def health_changes(self, since_s: float = 0.0) -> list[tuple[float, int]]:
-        """(simulated time, SYS_STATUS onboard_control_sensors_health) of every change of the health bits
-        at or after ``since_s``, in order (the newest HEALTH_HISTORY)."""
-        with self._cond:
-            return [c for c in self._health_changes if c[0] >= since_s]
 
     @property
     def ready_to_arm(self) -> bool:

@@ -132,6 +132,14 @@ def rotor_commands(buf, n, a, time_usec, w_max):
     status, t, flags, c1, c2, c3, c4, mode = _hil_frame(buf, n)
     if status != 1 or t != np.uint64(time_usec):
         return CMD_OTHER, 0
+    return command_speeds(a, c1, c2, c3, c4, w_max), mode
+
+
+@njit(cache=True, error_model="numpy")
+def command_speeds(a, c1, c2, c3, c4, w_max):
+    """Controls 1..4 times w_max (rad/s) into a[A_W:], each forced into [0, 1] (``sanitize_command``)
+    if any of them is outside; returns CMD_CLIPPED if one was, else CMD_ADVANCE. The fast path's and
+    the general path's (``SimServer._on_controls``) one rule."""
     code = CMD_ADVANCE
     if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
         code = CMD_CLIPPED
@@ -140,4 +148,4 @@ def rotor_commands(buf, n, a, time_usec, w_max):
     a[A_W + 1] = c2 * w_max
     a[A_W + 2] = c3 * w_max
     a[A_W + 3] = c4 * w_max
-    return code, mode
+    return code

@@ -55,8 +55,7 @@ from sitl.battery import step as battery_step
 from sitl.scenario import RampEvent, Scenario, ScenarioRunner
 from sitl.sensors.suite import SensorParams, SensorSuite
 from sitl import period as K
-from sitl.period import CMD_CLIPPED, CMD_OTHER, NOT_FINITE, rotor_commands, run_period, sanitize_command
-from sitl.truth import observe as _observe  # noqa: F401 - tests check the observation through the server
+from sitl.period import CMD_CLIPPED, CMD_OTHER, NOT_FINITE, command_speeds, rotor_commands, run_period
 from sitl.truth import truth_of_period
 
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
@@ -290,9 +289,10 @@ class SimServer:
         )
         self.encoder = LinkEncoder(config.system_id, SITL_COMPONENT_ID, config.home)
         self.decoder = LinkDecoder()
-        # The period's command check, and the general path's clipping, compiled now (n = 0: no frame).
+        # The period's command check, and the general path's, loaded now (n = 0: no frame; a copy of
+        # the arena: nothing of the simulation moves).
         rotor_commands(self.decoder.buffer, 0, self._arena, 0, 0.0)
-        sanitize_command(0.0)
+        command_speeds(self._arena.copy(), 0.0, 0.0, 0.0, 0.0, 0.0)
         self._param_index = {d.name: i for i, d in enumerate(SIM_PARAMS)}
         self._log = _TruthLog() if config.log_path is not None else None
 
@@ -501,15 +501,9 @@ class SimServer:
             self._held = msg
             return
         c1, c2, c3, c4 = msg.controls
-        if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
+        if command_speeds(self._arena, float(c1), float(c2), float(c3), float(c4), self._w_max) == CMD_CLIPPED:
             self.counters.clipped += 1
-            c1, c2, c3, c4 = (sanitize_command(c) for c in msg.controls)
-        w, w_max = self._w_cmd, self._w_max
-        w[0] = c1 * w_max
-        w[1] = c2 * w_max
-        w[2] = c3 * w_max
-        w[3] = c4 * w_max
-        self._advance(w, armed=bool(msg.mode & ARMED_FLAG))
+        self._advance(self._w_cmd, armed=bool(msg.mode & ARMED_FLAG))
 
     def _advance(self, w: np.ndarray, armed: bool = True) -> None:
         """One control period with rotor speed commands w (rad/s), then the new state out.

@@ -58,9 +58,10 @@ def health(g: GroundStation) -> int:
 
 
 def health_time(g: GroundStation) -> float:
-    """Simulated time of the SYS_STATUS that last changed the health bits (the station reads telemetry
-    in batches: its clock when a waiter looks may be a batch later)."""
-    return g._health_t  # noqa: SLF001 - as health()
+    """Simulated time of the SYS_STATUS that last changed the health bits: its "health" timeline entry
+    (the station reads telemetry in batches, so its clock when a waiter looks may be a batch later).
+    Call under the station's lock, as health()."""
+    return next(t for t, kind, _ in reversed(g._timeline) if kind == "health")  # noqa: SLF001 - see the docstring
 
 
 def inject(g: GroundStation, unit: int, kind: int, instance: int = 1) -> int | None:
@@ -197,7 +198,7 @@ def test_garbage_is_implausible(ground: VehicleProcesses, unit: int) -> None:
     assert t_clear - t0 <= DETECT_S
     t_garbage = g.sim_time()
     g.run_for(3.0)  # three seconds of garbage: the bit never comes back, in any SYS_STATUS
-    back = [t for t, h in g.health_changes(t_garbage) if h & bit]
+    back = [t for t, kind, h in g.timeline if kind == "health" and t >= t_garbage and h & bit]
     assert not back and not health(g) & bit, f"{name} reported healthy during garbage at {back}"
     assert inject(g, unit, OK) == ACCEPTED
     g.wait_until(lambda: health(g) & bit, 5.0, f"{name} healthy after OK")
@@ -238,7 +239,7 @@ def test_intermittent_drops_in_and_out(ground: VehicleProcesses, unit: int) -> N
     t_ok = g.sim_time()
     assert inject(g, unit, OK) == ACCEPTED
     # Every SYS_STATUS (20 Hz simulated) that changed the bit, as the station received them.
-    states = [True] + [bool(h & bit) for t, h in g.health_changes(t0) if t <= t_ok]
+    states = [True] + [bool(h & bit) for t, kind, h in g.timeline if kind == "health" and t0 <= t <= t_ok]
     changes = sum(a != b for a, b in zip(states, states[1:]))
     g.wait_until(lambda: health(g) & bit, 5.0, f"{name} healthy after OK")
     texts = [t for _, _, t in texts_after(g, n)]

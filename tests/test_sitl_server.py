@@ -29,7 +29,8 @@ from quadcore.wire import sim_layout as L
 from quadcore.wire.simlink import ActuatorControls, LinkDecoder, ParamRequestList, ParamRequestRead, ParamSet
 from quadcore.model.quadmodel import QuadModel
 from quadcore.model.params import Formulation, ModelOptions, VehicleParams
-from sitl.server import ServerConfig, SimServer, _observe, motor_failure
+from sitl.server import ServerConfig, SimServer, motor_failure
+from sitl.truth import observe
 from quadsim.launcher import reserve_instance
 
 pytestmark = pytest.mark.timeout(180)
@@ -552,7 +553,7 @@ def test_truth_matches_the_model_and_conventions(formulation):
         model.reset(xi=rng.normal(size=3), eta=rng.uniform(-1.2, 1.2, 3), xi_dot=rng.normal(size=3),
                     nu=rng.normal(size=3), w=rng.uniform(300, 900, 4))  # fmt: skip
         snap = model.snapshot()
-        _observe(model.x, model.derivative(), code, PARAMS.g, truth, eta, R)
+        observe(model.x, model.derivative(), code, PARAMS.g, truth, eta, R)
         assert np.allclose(R, snap.R, atol=1e-12)
         assert np.allclose(eta, snap.eta, atol=1e-12)
         assert np.allclose(truth[L.TRUTH_EULER : L.TRUTH_EULER + 3], euler_ned_from_model(snap.eta), atol=1e-12)
@@ -572,7 +573,7 @@ def test_truth_matches_the_model_and_conventions(formulation):
         ])  # fmt: skip
         assert np.allclose(Rq, T @ snap.R @ T, atol=1e-9)
     model.reset()  # level, at rest: the accelerometer reads (0, 0, -g) in FRD
-    _observe(model.x, np.zeros(model.x.shape), code, PARAMS.g, truth, eta, R)
+    observe(model.x, np.zeros(model.x.shape), code, PARAMS.g, truth, eta, R)
     assert np.array_equal(truth[L.TRUTH_SF : L.TRUTH_SF + 3], [0.0, 0.0, -PARAMS.g])
 
 

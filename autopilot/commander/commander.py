@@ -31,7 +31,6 @@ from autopilot.estimation.estimate import Estimate
 from autopilot.events import MAV_SEVERITY_INFO, ArmedChanged, EventQueue, LandedChanged, ModeChanged, StatusText
 from autopilot.navigator.mission import MissionState
 from autopilot.navigator.navigator import Navigator
-from autopilot.tasks import Land
 from quadcore.frames import model_from_ned, wrap_pi
 
 if TYPE_CHECKING:
@@ -110,8 +109,7 @@ class Commander:
         if decisions:
             self._carry_out(decisions)
             task = nav.task
-        # The landed state: a landing is the task being a Land (Navigator.landing, without the property's call).
-        new = detect_landed_state(est.xi.item(2), task is not None, isinstance(task, Land), status.mode is _TAKEOFF)
+        new = detect_landed_state(est.xi.item(2), task is not None, nav.landing, status.mode is _TAKEOFF)
         if new is not status.landed_state:
             status.landed_state = new
             self._events.emit(LandedChanged(new))

@@ -221,8 +221,7 @@ class LinkLoss:
         return regained
 
     def check(self, inputs: FailsafeInputs) -> Decision | None:
-        est = inputs.est
-        sim_now = est.t if est.t_us is None else est.t_us / 1e6  # sim_seconds(est), without the call
+        sim_now = sim_seconds(inputs.est)
         if quiet(self.state, sim_now, self.params.timeout):
             return None  # evaluate's answer on every step with the link up, without its call
         self.state, decision = evaluate(self.state, inputs.wall_time, sim_now, self.params, inputs.mode,

@@ -162,6 +162,9 @@ F P F^T), the output predictor's state (W_XO) and a rotation matrix (W_R)."""
 W_XO = W_WORK + 2 * E_SIZE * E_SIZE
 W_R = W_XO + X_SIZE
 W_SIZE = W_R + 9
+OUT_SIZE = 19
+"""kernel_step's output vector: position, velocity, acceleration (model frame), Euler angles,
+body rates, then the attitude quaternion (NED) at 15-18."""
 
 # Event bits returned by the kernel (the class turns them into STATUSTEXTs).
 EV_TILT_ALIGNED = 1
@@ -315,25 +318,12 @@ def _propagate_into(x, gyr, acc, dt, g, R):
 
     Why scalars and a caller's R: the output predictor runs this ~28 times a step, and the small
     arrays of _qexp / _qmul / _rot (five allocations a call) cost 5 us a step. The arithmetic is
-    _qexp, _qmul, _qnormalize and _rot's, operation for operation, so the results are the same bits.
+    _qexp_parts, _qmul_parts, _qnormalize and _rot's, so the results are the same bits.
     """
     vx, vy, vz = (gyr[0] - x[X_BG]) * dt, (gyr[1] - x[X_BG + 1]) * dt, (gyr[2] - x[X_BG + 2]) * dt
-    # dq = _qexp(vx, vy, vz)
-    ang = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if ang < 1e-9:
-        d0, d1, d2, d3 = 1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz
-    else:
-        sa = math.sin(0.5 * ang) / ang
-        d0, d1, d2, d3 = math.cos(0.5 * ang), vx * sa, vy * sa, vz * sa
-    n = math.sqrt(d0 ** 2 + d1 ** 2 + d2 ** 2 + d3 ** 2)
-    d0, d1, d2, d3 = d0 / n, d1 / n, d2 / n, d3 / n
-    # q = _qmul(x[q], dq), then _qnormalize(q)
-    a0, a1, a2, a3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    q0 = a0 * d0 - a1 * d1 - a2 * d2 - a3 * d3
-    q1 = a0 * d1 + a1 * d0 + a2 * d3 - a3 * d2
-    q2 = a0 * d2 - a1 * d3 + a2 * d0 + a3 * d1
-    q3 = a0 * d3 + a1 * d2 - a2 * d1 + a3 * d0
-    n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)
+    d0, d1, d2, d3 = _qexp_parts(vx, vy, vz)
+    q0, q1, q2, q3 = _qmul_parts(x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3], d0, d1, d2, d3)
+    n = math.sqrt(q0 ** 2 + q1 ** 2 + q2 ** 2 + q3 ** 2)  # _qnormalize
     q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
     x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = q0, q1, q2, q3
     rotation_from_quaternion(q0, q1, q2, q3, R)
@@ -805,7 +795,7 @@ def _fuse_gps(x, P, st, prm, gps):
 @njit(cache=True, error_model="numpy")
 def kernel_step(ws, sensors, gps, has_gps, t_us, out):
     """One control period (see the module docstring) on the filter's workspace ws (W_* layout): the output
-    vector into ``out`` (19); returns the event bits.
+    vector into ``out`` (OUT_SIZE); returns the event bits.
 
     The caller gives ``out`` (a new array each step: the Estimate's vectors are views of it) so that no
     array is boxed on the way back (~0.5 us). Output: [0:3] position, [3:6] velocity, [6:9] acceleration, all in the model frame (x N, y W, z up),
@@ -1086,7 +1076,7 @@ class Ekf:
             g, has = gps, True
             if self._home is None and gps[GPS_FIX] >= 3.0:
                 self.set_home(GeoOrigin(float(gps[GPS_LAT]), float(gps[GPS_LON]), float(gps[GPS_ALT])))
-        out = np.empty(19)
+        out = np.empty(OUT_SIZE)
         ev = kernel_step(self.workspace, sensors, g, has, float(t_us), out)
         return self.finish(t_us, out, ev)
 

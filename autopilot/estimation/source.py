@@ -21,7 +21,9 @@ import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as M
 
-from autopilot.estimation.ekf import S_CONV, S_R_HGT, S_R_MAG, W_PRM, W_ST, Ekf, EstimatorStatus, kernel_step
+from autopilot.estimation.ekf import (
+    OUT_SIZE, S_CONV, S_R_HGT, S_R_MAG, W_PRM, W_ST, Ekf, EstimatorStatus, kernel_step,
+)  # fmt: skip
 from autopilot.estimation.estimate import Estimate
 from autopilot.estimation.params import EkfParams
 from autopilot.estimation.sensor_health import (
@@ -80,34 +82,20 @@ def _masked_fields(fields, health_bits):
     return fields
 
 
-def mask_unhealthy(sensors: np.ndarray, health_bits: int) -> np.ndarray:
-    """The sensor vector with the fields_updated bits of every unit not in health_bits cleared.
-
-    health_bits: ``SensorHealth.trusted``, which leaves out the unhealthy units and a magnetometer or
-    barometer whose sample in this frame is implausible (the first garbage sample, before the unit
-    is called failed).
-    The filter then treats such a unit as switched off (it holds the last good IMU sample for a
-    moment, then re-aligns; it skips the magnetometer and barometer, in fusion and in the alignment's
-    averages), instead of integrating the values of a unit that sends garbage as fresh. The input is
-    returned as it is when all are trusted.
-    """
-    if health_bits & _UNITS_MASK == _UNITS_MASK:
-        return sensors
-    out = sensors.copy()
-    out[SENSOR_FIELDS] = float(_masked_fields(int(sensors[SENSOR_FIELDS]), health_bits))
-    return out
-
-
 @njit(cache=True, error_model="numpy")
 def filter_inputs(hws, ews, masked, sensors, gps, has_gps, t_us):
     """The health monitor's step on one frame and what the filter may see of it: (health bits, sensor
     vector, fuse the GPS vector).
 
     hws, ews: SensorHealth.workspace, Ekf.workspace (the filter's newest test ratios, Ekf.test_ratios,
-    go to the monitor). The sensor vector is ``mask_unhealthy``'s, written into the scratch ``masked``
-    when a unit is left out. The filter sees only what the health monitor trusts, not even one
-    implausible mag or baro sample (the raw vector stays for telemetry); a stuck receiver's repeated fix
-    is withheld like a missing one.
+    go to the monitor). The filter sees only what the health monitor trusts (SensorHealth.trusted: the
+    healthy units, less a magnetometer or barometer whose sample in this frame is implausible), not even
+    one implausible mag or baro sample: the fields_updated bits of the others are cleared, in a copy
+    written into the scratch ``masked`` (the raw vector stays for telemetry; the input itself is
+    returned when all are trusted). The filter then treats such a unit as switched off (it holds the
+    last good IMU sample for a moment, then re-aligns; it skips the magnetometer and barometer, in
+    fusion and in the alignment's averages) instead of integrating garbage as fresh. A stuck
+    receiver's repeated fix is withheld like a missing one.
     """
     hs, lim = health_views(hws)
     st = ews[W_ST:W_PRM]
@@ -202,7 +190,7 @@ class EstimateSource:
             est = ekf.step(t_us, filter_sensors, gps if use_gps else None)
             converged = ekf.converged
         else:
-            out = np.empty(19)
+            out = np.empty(OUT_SIZE)
             bits, ev, converged = estimator_step(health.workspace, ekf.workspace, self._masked, sensors, gps_in,
                                                  has_gps, t_us, out)  # fmt: skip
             if bits != health.bits:

@@ -21,7 +21,6 @@ from quadsim.launcher import (
     VehicleProcesses,
     VehicleStartError,
     _InstanceLock,
-    free_instance,
     group_homes,
     instance_is_free,
     lock_path,
@@ -33,8 +32,14 @@ WIND_DEFAULT = ParamStore().get("SIM_WIND_SPD")
 # --------------------------------------------------------------------------- lock files
 
 
+def _unreserved_instance(start: int) -> int:
+    """An instance from ``start`` up whose ports are free and that no process reserves. Free ports are not
+    enough: a launcher in the other test worker holds its instance's lock while its processes start."""
+    return next(i for i in range(start, start + 40) if instance_is_free(i) and not lock_path(i).exists())
+
+
 def test_lock_file_exists_only_while_the_instance_is_reserved():
-    instance = free_instance(200)
+    instance = _unreserved_instance(200)
     lock = _InstanceLock(instance)
     assert lock.acquire() and lock.path.is_file()
     other = _InstanceLock(instance)
@@ -47,9 +52,7 @@ def test_lock_file_exists_only_while_the_instance_is_reserved():
 
 
 def test_a_lock_file_left_by_a_killed_process_is_taken_over_and_removed():
-    # Free ports are not enough: a launcher in the other test worker may hold the instance's lock
-    # while its processes start, and overwriting its file here would make the takeover fail.
-    instance = next(i for i in range(210, 250) if instance_is_free(i) and not lock_path(i).exists())
+    instance = _unreserved_instance(210)  # (overwriting a held lock's file would make the takeover fail)
     path = lock_path(instance)
     path.write_bytes(b"")  # what a SIGKILLed holder leaves: the file, no lock
     lock = _InstanceLock(instance)

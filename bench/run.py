@@ -229,39 +229,74 @@ def bench_estimator() -> None:
               f"{', '.join(f'{m:.1f}' for m in meds)})")
 
 
+_CEILING_LOOP = "import os, sys\nos.sched_setaffinity(0, {int(sys.argv[1])})\ns = 0\nfor i in range(4_000_000):\n    s += i * i % 7\n"
+
+
+def _machine_ceiling() -> tuple[float, list[float]]:
+    """What 2 jobs can get over 1 on this machine at best: two CPU-bound processes, one pinned per core,
+    against one alone (2 x alone / side by side; 2.0 on two independent cores). Median of 3."""
+    cores = sorted(os.sched_getaffinity(0))[:2] if hasattr(os, "sched_getaffinity") else []
+    if len(cores) < 2:
+        return float("nan"), []
+
+    def timed(*which: int) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", _CEILING_LOOP, str(c)]) for c in which]
+        for p in procs:
+            p.wait()
+        return time.perf_counter() - t0
+
+    def one() -> float:
+        return 2.0 * timed(cores[0]) / timed(*cores)
+
+    return _median_runs(one, 3)
+
+
 def bench_campaign() -> None:
     """Campaign throughput with 1 and 2 jobs: flight-seconds per wall-second, speed-up, share of wall time not flying.
 
     Each job flies its runs on one vehicle pair, reset between runs (quadsim.campaign.VehiclePool).
     The start/stop share is the wall time the runs spent starting, resetting, pausing and stopping
     vehicle processes (RunResult.vehicle_wall_s, summed over the runs) over jobs x the campaign's wall time.
+    Each job count flies a short and a long campaign: their difference is the steady state (wall seconds
+    a run adds), the rest the campaign's fixed cost (worker and first vehicle start-up, report). Beside
+    them, the machine's own ceiling for two jobs (``_machine_ceiling``).
     """
     from quadsim.campaign import load_campaign, run_campaign
 
-    runs = 8
-    print(f"## campaign: {runs} runs of the square mission, wind 0-5 m/s, 1 job then 2 jobs (one reset pair per job)")
-    walls = {}
+    short, long = 4, 12
+    print(f"## campaign: square mission, wind 0-5 m/s, 1 job then 2 jobs (one reset pair per job), "
+          f"{short} and {long} runs")
+    walls: dict[tuple[int, int], float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        scenario = Path(tmp) / "campaign.toml"
-        scenario.write_text(
-            f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = {runs}\nspeedup = 0\n'
-            "[campaign.ranges]\nSIM_WIND_SPD = [0.0, 5.0]\n[campaign.criteria]\nall_waypoints_reached = true\n"
-        )
-        for jobs in (1, 2):
-            t0 = time.perf_counter()
-            _, results = run_campaign(load_campaign(scenario), runs=runs, jobs=jobs, out_dir=Path(tmp) / f"out{jobs}",
-                                      progress=False)
-            wall = walls[jobs] = time.perf_counter() - t0
-            flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
-            vehicle = sum(r.vehicle_wall_s for r in results)
-            flying = sum(r.summary.flight_wall_s for r in results if r.summary is not None)
-            failed = sum(r.summary is None or not r.summary.completed for r in results)
-            print(f"{jobs} job{'s' if jobs > 1 else ' '}: {wall:5.1f} s wall, {flown:.0f} flight-s: "
-                  f"{flown / wall:4.1f} flight-s per wall-s; starting/resetting/stopping vehicles "
-                  f"{100.0 * vehicle / (jobs * wall):4.1f} %, flying (arm to landing) "
-                  f"{100.0 * flying / (jobs * wall):4.1f} % of the jobs' wall time"
-                  + (f" ({failed} runs did not complete)" if failed else ""))
-    print(f"speed-up 1 -> 2 jobs: {walls[1] / walls[2]:.2f}x (one run each, on a shared machine: compare medians)")
+        for runs in (short, long):
+            scenario = Path(tmp) / f"campaign{runs}.toml"
+            scenario.write_text(
+                f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = {runs}\nspeedup = 0\n'
+                "[campaign.ranges]\nSIM_WIND_SPD = [0.0, 5.0]\n[campaign.criteria]\nall_waypoints_reached = true\n"
+            )
+            for jobs in (1, 2):
+                t0 = time.perf_counter()
+                _, results = run_campaign(load_campaign(scenario), runs=runs, jobs=jobs,
+                                          out_dir=Path(tmp) / f"out{jobs}_{runs}", progress=False)
+                wall = walls[jobs, runs] = time.perf_counter() - t0
+                flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
+                vehicle = sum(r.vehicle_wall_s for r in results)
+                flying = sum(r.summary.flight_wall_s for r in results if r.summary is not None)
+                failed = sum(r.summary is None or not r.summary.completed for r in results)
+                print(f"{runs:2d} runs, {jobs} job{'s' if jobs > 1 else ' '}: {wall:5.1f} s wall, {flown:.0f} flight-s: "
+                      f"{flown / wall:4.1f} flight-s per wall-s; starting/resetting/stopping vehicles "
+                      f"{100.0 * vehicle / (jobs * wall):4.1f} %, flying (arm to landing) "
+                      f"{100.0 * flying / (jobs * wall):4.1f} % of the jobs' wall time"
+                      + (f" ({failed} runs did not complete)" if failed else ""))
+    per_run = {j: (walls[j, long] - walls[j, short]) / (long - short) for j in (1, 2)}
+    fixed = {j: walls[j, short] - short * per_run[j] for j in (1, 2)}
+    print(f"speed-up 1 -> 2 jobs: {walls[1, long] / walls[2, long]:.2f}x over {long} runs; steady state "
+          f"{per_run[1] / per_run[2]:.2f}x ({per_run[1]:.2f} -> {per_run[2]:.2f} wall s a run); fixed cost "
+          f"{fixed[1]:.1f} / {fixed[2]:.1f} s a campaign (one run each, on a shared machine: compare medians)")
+    ceiling, runs_ = _machine_ceiling()
+    print(f"machine ceiling for 2 jobs (two CPU-bound processes, one per core, against one alone): {ceiling:.2f}x "
+          f"(median of {len(runs_)}: {', '.join(f'{r:.2f}' for r in runs_)})")
 
 
 def bench_estimation_error() -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import os
 import queue
+import select
 import struct
 import socket
 import threading
@@ -40,6 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mission import Mission, MissionItem, item_from_int_message
 from quadcore.frames import GeoOrigin
+from quadcore.wire import fastmav
 
 PX4_MODES: dict[str, tuple[int, int]] = {
     "MISSION": (4, 4),
@@ -162,6 +164,13 @@ def load_mission(path: str | Path) -> tuple[MissionItem, ...]:
 
 TELEMETRY_BATCH_S = 0.004
 """Wall seconds the reader lets telemetry gather between reads while no protocol exchange waits for an answer."""
+_READ_TIMEOUT_MS = 100
+"""How long one read waits for a datagram, ms (the heartbeat and the closing are checked in between)."""
+_LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+_LPN_CRC_EXTRA = fastmav.CRC_EXTRA[_LPN_ID]
+_LPN_UNPACKER = mavlink.MAVLink_local_position_ned_message.unpacker
+assert mavlink.MAVLink_local_position_ned_message.ordered_fieldnames == [
+    "time_boot_ms", "x", "y", "z", "vx", "vy", "vz"], "the track's fast path unpacks LOCAL_POSITION_NED in this order"
 
 STATUSTEXT_CHUNK = 50
 """Characters of STATUSTEXT.text: a longer message comes in chunks of this size (MAVLink 2 id / chunk_seq)."""
@@ -316,6 +325,7 @@ class GroundStation:
         """Malformed packets received and dropped."""
         self._reader_error: str | None = None
         self._closed = False
+        self._wake_r, self._wake_w = os.pipe()  # ``close`` ends the reader's wait for a datagram at once
         self.mav.mav.set_send_callback(self._log_sent)
         self._thread = threading.Thread(target=self._run, name="quadsim-gcs", daemon=True)
         self._thread.start()
@@ -346,8 +356,11 @@ class GroundStation:
         if self._closed:
             return
         self._closed = True
+        os.write(self._wake_w, b"x")
         self._thread.join(timeout=5.0)
         self.mav.close()
+        os.close(self._wake_r)
+        os.close(self._wake_w)
         with self._tlog_lock:
             if self._tlog is not None:
                 self._tlog.close()
@@ -370,6 +383,14 @@ class GroundStation:
 
     def _run(self) -> None:
         self._leave_core()
+        port = getattr(self.mav, "port", None)
+        udp = port if (isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM
+                       and getattr(self.mav, "udp_server", False)) else None
+        poller = None
+        if udp is not None:
+            poller = select.poll()
+            poller.register(udp.fileno(), select.POLLIN)
+            poller.register(self._wake_r, select.POLLIN)
         next_heartbeat = 0.0
         while not self._closed:
             now = time.monotonic()
@@ -378,17 +399,14 @@ class GroundStation:
                 self._send(self.mav.mav.heartbeat_send, mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                            0, 0, mavlink.MAV_STATE_ACTIVE)
             try:
-                msg = self.mav.recv_match(blocking=True, timeout=0.1)
+                if udp is not None and poller is not None:
+                    self._read_udp(udp, poller)
+                else:
+                    self._read_pymavlink()
             except OSError:
                 if self._closed:
                     return
                 raise
-            while msg is not None:
-                try:
-                    self._handle(msg)
-                except Exception as exc:  # keep reading; the waiters report it
-                    self._reader_error = f"ground station failed on {msg.get_type()}: {exc!r}"
-                msg = self.mav.recv_msg()  # drain what pymavlink already buffered
             if self._text_chunks:
                 with self._cond:
                     self._flush_text_chunks(time.monotonic() - STATUSTEXT_STALE_S)
@@ -397,6 +415,84 @@ class GroundStation:
                 # woken by every datagram, and waking a thread on another (idle) core costs the sender
                 # ~12 us of its sendto here; at 40x real time that is ~1,500 wake-ups a second.
                 time.sleep(TELEMETRY_BATCH_S)
+
+    def _read_pymavlink(self) -> None:
+        """One read on any pymavlink connection: every message through pymavlink."""
+        msg = self.mav.recv_match(blocking=True, timeout=_READ_TIMEOUT_MS / 1000.0)
+        while msg is not None:
+            self._handle_safely(msg)
+            msg = self.mav.recv_msg()  # drain what pymavlink already buffered
+
+    def _read_udp(self, sock: socket.socket, poller: Any) -> None:
+        """One read on the listening UDP port: every datagram waiting, framed here.
+
+        LOCAL_POSITION_NED is most of a flight's telemetry (the dense track): its frames are checked
+        (CRC) and unpacked straight into the track (2.4 us a frame here; pymavlink's parser and
+        ``_handle`` take 8.4 us, its ``recv_match`` bookkeeping more), and the waiters are woken once
+        for all of them; every other frame goes through pymavlink and ``_handle``. On a busy machine
+        the reader's CPU is taken from the vehicles (campaign jobs side by side).
+        """
+        if not poller.poll(_READ_TIMEOUT_MS):
+            return
+        clients, alive = self.mav.clients, self.mav.clients_last_alive
+        # A subscriber to the position (a test's queue) gets every message from _handle.
+        fast = not any("LOCAL_POSITION_NED" in types for types, _ in list(self._subs))
+        rows = 0
+        while True:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except ConnectionRefusedError:
+                # The ICMP answer to a heartbeat of ours sent to a closed port (the autopilot rebooting),
+                # reported on the next receive; pymavlink's mavudp.recv skips it too.
+                continue
+            clients.add(addr)  # where this udpin link answers, as pymavlink's mavudp.recv keeps it
+            alive[addr] = time.time()
+            rows += self._datagram(data, fast)
+        if rows:
+            with self._cond:
+                self._last_rx_wall = time.monotonic()
+                self._cond.notify_all()
+
+    def _datagram(self, data: bytes, fast: bool) -> int:
+        """Handle the MAVLink frames of one datagram (``fast``: positions straight into the track); returns
+        the track samples added that way (their waiters not yet woken)."""
+        rows = 0
+        at, n = 0, len(data)
+        while at < n:
+            if data[at] != fastmav.MAGIC_V2 or at + 12 > n:
+                self._parse_slowly(data[at:])  # MAVLink 1, garbage or a cut frame: pymavlink sorts it out
+                return rows
+            length, incompat = data[at + 1], data[at + 2]
+            end = at + 12 + length + (fastmav.SIGNATURE_LEN if incompat & fastmav.IFLAG_SIGNED else 0)
+            msgid = data[at + 7] | (data[at + 8] << 8) | (data[at + 9] << 16)
+            if (fast and msgid == _LPN_ID and not incompat and end <= n and data[at + 5] == self.target_system
+                    and data[at + 6] == self.target_component and fastmav.frame_ok(data, at, length, _LPN_CRC_EXTRA)):
+                self._write_tlog(data[at:end])
+                t_ms, x, y, z, vx, vy, vz = fastmav.unpack_payload(data, at + 10, length, _LPN_UNPACKER)
+                t = t_ms / 1000.0
+                with self._cond:
+                    if t >= self._sim_time:
+                        self._sim_time = t
+                        self._have_time = True
+                    self._track.append((t, x, y, z, vx, vy, vz))
+                rows += 1
+            else:
+                self._parse_slowly(data[at:min(end, n)])
+            at = end
+        return rows
+
+    def _parse_slowly(self, frames: bytes) -> None:
+        """Parse bytes with pymavlink (robust parsing: bad bytes come back as BAD_DATA) and handle each message."""
+        for msg in self.mav.mav.parse_buffer(frames) or ():
+            self._handle_safely(msg)
+
+    def _handle_safely(self, msg: Any) -> None:
+        try:
+            self._handle(msg)
+        except Exception as exc:  # keep reading; the waiters report it
+            self._reader_error = f"ground station failed on {msg.get_type()}: {exc!r}"
 
     def _write_tlog(self, buf: bytes) -> None:
         with self._tlog_lock:

@@ -176,6 +176,41 @@ def test_waits_run_on_simulated_time(link):
     assert times == sorted(times)
 
 
+def test_reader_takes_every_frame_of_a_datagram_and_drops_bad_ones(tmp_path):
+    # The reader unpacks LOCAL_POSITION_NED itself (the track's fast path) and hands the rest to pymavlink:
+    # several frames in one datagram (as the autopilot batches a step's telemetry), a frame whose CRC is
+    # wrong, a payload the sender truncated (MAVLink 2 drops trailing zeros) and another system's position.
+    gcs = GroundStation(target_system=42, tlog=tmp_path / "t.tlog", stall_timeout=5.0, wall_margin=5.0)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ours, other = mav2.MAVLink(None, srcSystem=42, srcComponent=1), mav2.MAVLink(None, srcSystem=7, srcComponent=1)
+        lpos = lambda mav, t, x: mav2.MAVLink_local_position_ned_message(t, x, 2.0, -3.0, 0.5, 0.0, 0.0).pack(mav)  # noqa: E731
+        good, truncated = lpos(ours, 1000, 1.0), lpos(ours, 2000, 4.0)
+        bad = bytearray(lpos(ours, 3000, 9.0))
+        bad[-1] ^= 0xFF
+        heartbeat = mav2.MAVLink_heartbeat_message(2, 12, 1, px4_custom_mode(4, 3), 3, 3).pack(ours)
+        assert len(truncated) < 12 + 28  # vy = vz = 0 were cut off the wire
+        datagram = good + bytes(bad) + lpos(other, 4000, 8.0) + heartbeat + truncated
+        sock.sendto(datagram, ("127.0.0.1", gcs.port))
+        gcs.wait_heartbeat(5.0)
+        deadline = time.monotonic() + 5.0
+        while len(gcs.track) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [p[:2] for p in gcs.track] == [(1.0, 1.0), (2.0, 4.0)]
+        assert gcs.track_with_velocity()[-1, 4:].tolist() == [0.5, 0.0, 0.0]
+        assert gcs.bad_packets == 1 and gcs.mode == "HOLD" and gcs.sim_time() == 2.0
+    finally:
+        sock.close()
+        gcs.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    kinds = []
+    while (msg := log.recv_match()) is not None:
+        kinds.append((msg.get_type(), msg.get_srcSystem()))
+    # Every good frame is logged as received, the other system's too; the broken one is not.
+    assert [k for k in kinds if k[1] != 255] == [("LOCAL_POSITION_NED", 42), ("LOCAL_POSITION_NED", 7),
+                                                 ("HEARTBEAT", 42), ("LOCAL_POSITION_NED", 42)]
+
+
 def test_stalled_vehicle_fails_the_wait_on_the_wall_clock(tmp_path):
     gcs = GroundStation(target_system=42, stall_timeout=0.5, wall_margin=30.0)
     peer = FakeVehicle(gcs.port)

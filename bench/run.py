@@ -252,48 +252,65 @@ def _machine_ceiling() -> tuple[float, list[float]]:
     return _median_runs(one, 3)
 
 
+CAMPAIGN_REPEATS = 3
+
+
 def bench_campaign() -> None:
     """Campaign throughput with 1 and 2 jobs: flight-seconds per wall-second, speed-up, share of wall time not flying.
 
     Each job flies its runs on one vehicle pair, reset between runs (quadsim.campaign.VehiclePool).
     The start/stop share is the wall time the runs spent starting, resetting, pausing and stopping
     vehicle processes (RunResult.vehicle_wall_s, summed over the runs) over jobs x the campaign's wall time.
-    Each job count flies a short and a long campaign: their difference is the steady state (wall seconds
-    a run adds), the rest the campaign's fixed cost (worker and first vehicle start-up, report). Beside
-    them, the machine's own ceiling for two jobs (``_machine_ceiling``).
+    Each job count flies a short and a long campaign, the job counts taking turns, three times: the
+    difference of the two is the steady state (wall seconds a run adds), the rest the campaign's
+    fixed cost (worker and first vehicle start-up, report). Beside them, the machine's own ceiling
+    for two jobs (``_machine_ceiling``).
     """
     from quadsim.campaign import load_campaign, run_campaign
 
     short, long = 4, 12
-    print(f"## campaign: square mission, wind 0-5 m/s, 1 job then 2 jobs (one reset pair per job), "
-          f"{short} and {long} runs")
-    walls: dict[tuple[int, int], float] = {}
+    print(f"## campaign: square mission, wind 0-5 m/s, 1 job and 2 jobs (one reset pair per job), "
+          f"{short} and {long} runs, {CAMPAIGN_REPEATS} times")
+    walls: dict[tuple[int, int], list[float]] = {}
+    shares: dict[tuple[int, int], list[tuple[float, float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        specs = {}
         for runs in (short, long):
             scenario = Path(tmp) / f"campaign{runs}.toml"
             scenario.write_text(
                 f'[campaign]\nmission = "{ROOT / "missions" / "square.txt"}"\nruns = {runs}\nspeedup = 0\n'
                 "[campaign.ranges]\nSIM_WIND_SPD = [0.0, 5.0]\n[campaign.criteria]\nall_waypoints_reached = true\n"
             )
-            for jobs in (1, 2):
-                t0 = time.perf_counter()
-                _, results = run_campaign(load_campaign(scenario), runs=runs, jobs=jobs,
-                                          out_dir=Path(tmp) / f"out{jobs}_{runs}", progress=False)
-                wall = walls[jobs, runs] = time.perf_counter() - t0
-                flown = sum(r.summary.flight_time_s for r in results if r.summary is not None)
-                vehicle = sum(r.vehicle_wall_s for r in results)
-                flying = sum(r.summary.flight_wall_s for r in results if r.summary is not None)
-                failed = sum(r.summary is None or not r.summary.completed for r in results)
-                print(f"{runs:2d} runs, {jobs} job{'s' if jobs > 1 else ' '}: {wall:5.1f} s wall, {flown:.0f} flight-s: "
-                      f"{flown / wall:4.1f} flight-s per wall-s; starting/resetting/stopping vehicles "
-                      f"{100.0 * vehicle / (jobs * wall):4.1f} %, flying (arm to landing) "
-                      f"{100.0 * flying / (jobs * wall):4.1f} % of the jobs' wall time"
-                      + (f" ({failed} runs did not complete)" if failed else ""))
-    per_run = {j: (walls[j, long] - walls[j, short]) / (long - short) for j in (1, 2)}
-    fixed = {j: walls[j, short] - short * per_run[j] for j in (1, 2)}
-    print(f"speed-up 1 -> 2 jobs: {walls[1, long] / walls[2, long]:.2f}x over {long} runs; steady state "
-          f"{per_run[1] / per_run[2]:.2f}x ({per_run[1]:.2f} -> {per_run[2]:.2f} wall s a run); fixed cost "
-          f"{fixed[1]:.1f} / {fixed[2]:.1f} s a campaign (one run each, on a shared machine: compare medians)")
+            specs[runs] = load_campaign(scenario)
+        for _ in range(CAMPAIGN_REPEATS):
+            for runs in (short, long):
+                for jobs in (1, 2):
+                    t0 = time.perf_counter()
+                    _, results = run_campaign(specs[runs], runs=runs, jobs=jobs, out_dir=Path(tmp) / "out",
+                                              progress=False)
+                    wall = time.perf_counter() - t0
+                    failed = sum(r.summary is None or not r.summary.completed for r in results)
+                    if failed:
+                        raise RuntimeError(f"{failed} of the benchmark campaign's runs did not complete")
+                    flown = sum(r.summary.flight_time_s for r in results)
+                    vehicle = sum(r.vehicle_wall_s for r in results)
+                    flying = sum(r.summary.flight_wall_s for r in results)
+                    walls.setdefault((jobs, runs), []).append(wall)
+                    shares.setdefault((jobs, runs), []).append((flown / wall, 100.0 * vehicle / (jobs * wall),
+                                                                100.0 * flying / (jobs * wall)))
+    med = {k: statistics.median(v) for k, v in walls.items()}
+    for runs in (short, long):
+        for jobs in (1, 2):
+            rate, starting, flying = (statistics.median(x) for x in zip(*shares[jobs, runs]))
+            print(f"{runs:2d} runs, {jobs} job{'s' if jobs > 1 else ' '}: {med[jobs, runs]:5.1f} s wall "
+                  f"({', '.join(f'{w:.1f}' for w in walls[jobs, runs])}): {rate:4.1f} flight-s per wall-s; "
+                  f"starting/resetting/stopping vehicles {starting:4.1f} %, flying (arm to landing) {flying:4.1f} % "
+                  f"of the jobs' wall time")
+    per_run = {j: (med[j, long] - med[j, short]) / (long - short) for j in (1, 2)}
+    fixed = {j: med[j, short] - short * per_run[j] for j in (1, 2)}
+    print(f"speed-up 1 -> 2 jobs: {med[1, long] / med[2, long]:.2f}x over {long} runs, {med[1, short] / med[2, short]:.2f}x "
+          f"over {short}; steady state {per_run[1] / per_run[2]:.2f}x ({per_run[1]:.2f} -> {per_run[2]:.2f} wall s a run); "
+          f"fixed cost {fixed[1]:.1f} / {fixed[2]:.1f} s a campaign (from the medians)")
     ceiling, runs_ = _machine_ceiling()
     print(f"machine ceiling for 2 jobs (two CPU-bound processes, one per core, against one alone): {ceiling:.2f}x "
           f"(median of {len(runs_)}: {', '.join(f'{r:.2f}' for r in runs_)})")

@@ -44,6 +44,7 @@ import atexit
 import difflib
 import json
 import math
+import os
 import shlex
 import shutil
 import signal
@@ -369,13 +370,16 @@ class VehiclePool:
         from quadsim.launcher import VehicleProcesses
 
         with self._lock:
-            for v in self._idle:
-                if v.speedup == speedup and v.check_alive() is None:
-                    self._idle.remove(v)
-                    return v, 0.0
+            reused = next((v for v in self._idle if v.speedup == speedup and v.check_alive() is None), None)
+            if reused is not None:
+                self._idle.remove(reused)
+        if reused is not None:
+            _join_ground_side(reused)
+            return reused, 0.0
         v = VehicleProcesses(speedup=speedup, default_links=False, hold_at=DEFAULT_ARM_AT_S, resettable=True,
                              announce=None)
         v.start()
+        _join_ground_side(v)
         return v, v.lifecycle_wall_s
 
     def release(self, vehicle: Any, reusable: bool) -> float:
@@ -394,6 +398,18 @@ class VehiclePool:
             idle, self._idle = self._idle, []
         for v in idle:
             v.stop()
+
+
+def _join_ground_side(vehicle: Any) -> None:
+    # The calling thread flies the run as its ground station (upload, waits, evaluation, plot): it goes
+    # where the vehicle's reader goes (VehicleProcesses.ground_cores), which with every core busy is
+    # its own pair's core, not another job's.
+    cores = vehicle.ground_cores()
+    if cores and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, cores)
+        except OSError:  # a restricted container: stay where we are
+            pass
 
 
 _POOL = VehiclePool()

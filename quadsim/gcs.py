@@ -270,10 +270,10 @@ class GroundStation:
         wall_margin: float = 30.0,
         stall_timeout: float = 20.0,
         on_statustext: Callable[[float, int, str], None] | None = None,
-        off_core: int | None = None,
+        cores: set[int] | None = None,
     ) -> None:
-        """``off_core``: the CPU core of the vehicle's processes, which this reader thread keeps off (if
-        there is another core); None: wherever the scheduler puts it."""
+        """``cores``: the CPU cores this reader thread runs on (``VehicleProcesses.ground_cores``);
+        None: wherever the scheduler puts it."""
         if min_speedup <= 0:
             raise ValueError(f"min_speedup must be > 0, got {min_speedup!r}")
         self.target_system = target_system
@@ -283,7 +283,7 @@ class GroundStation:
         self._wall_margin = float(wall_margin)
         self._stall_timeout = float(stall_timeout)
         self._on_statustext = on_statustext
-        self._off_core = off_core
+        self._cores = cores
         self._tlog: BinaryIO | None = open(tlog, "wb") if tlog is not None else None
         self.mav = mavutil.mavlink_connection(address, source_system=source_system, source_component=source_component)
         # MAVLink 2 on this connection only. first_byte=False also keeps mavutil from "auto-switching"
@@ -330,19 +330,17 @@ class GroundStation:
         self._thread = threading.Thread(target=self._run, name="quadsim-gcs", daemon=True)
         self._thread.start()
 
-    def _leave_core(self) -> None:
-        # The vehicle's telemetry wakes this thread ~50 times per simulated second; woken on the
-        # vehicle's core (the scheduler places a woken thread beside its waker), its parsing would take
-        # that core from the lockstep pair. A ground station belongs on another machine; here, on
-        # another core, if there is one. Only this thread moves (Linux affinity is per thread).
-        if self._off_core is None or not hasattr(os, "sched_setaffinity"):
+    def _pin_reader(self) -> None:
+        # The vehicle's telemetry wakes this thread ~50 times per simulated second; left to the scheduler
+        # it is woken beside its waker, on the lockstep pair's core, and its parsing takes that core
+        # from the pair. The launcher says where it belongs (``ground_cores``). Only this thread moves
+        # (Linux affinity is per thread).
+        if self._cores is None or not hasattr(os, "sched_setaffinity"):
             return
-        others = set(os.sched_getaffinity(0)) - {self._off_core}
-        if others:
-            try:
-                os.sched_setaffinity(0, others)
-            except OSError:  # a restricted container: stay where we are
-                pass
+        try:
+            os.sched_setaffinity(0, self._cores)
+        except OSError:  # a restricted container: stay where we are
+            pass
 
     # -- life cycle ---------------------------------------------------------------------------------
 
@@ -382,7 +380,7 @@ class GroundStation:
     # -- the reader thread ----------------------------------------------------------------------------
 
     def _run(self) -> None:
-        self._leave_core()
+        self._pin_reader()
         port = getattr(self.mav, "port", None)
         udp = port if (isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM
                        and getattr(self.mav, "udp_server", False)) else None

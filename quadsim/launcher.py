@@ -156,21 +156,28 @@ class _InstanceLock:
         first = cores[self.instance % len(cores)]
         if fcntl is None or self._file is None:
             return first
-        loads = {c: 0 for c in cores}
         with open(Path(tempfile.gettempdir()) / "quadsim-cores.lock", "ab") as guard:
             fcntl.flock(guard.fileno(), fcntl.LOCK_EX)
-            for path in Path(tempfile.gettempdir()).glob("quadsim-instance-*.lock"):
-                if path == self.path:
-                    continue
-                core = _held_core(path)
-                if core in loads:
-                    loads[core] += 1
+            loads = self.core_loads(cores)
             order = cores[cores.index(first):] + cores[:cores.index(first)]
             chosen = min(order, key=lambda c: loads[c])
             self._file.truncate(0)
             self._file.write(str(chosen).encode())
             self._file.flush()
         return chosen
+
+    def core_loads(self, cores: Sequence[int]) -> dict[int, int]:
+        """How many other reserved instances run on each of ``cores`` (the core in their lock files)."""
+        loads = {c: 0 for c in cores}
+        if fcntl is None:
+            return loads
+        for path in Path(tempfile.gettempdir()).glob("quadsim-instance-*.lock"):
+            if path == self.path:
+                continue
+            core = _held_core(path)
+            if core in loads:
+                loads[core] += 1
+        return loads
 
     def release(self) -> None:
         if self._file is not None:
@@ -195,6 +202,9 @@ def _held_core(path: Path) -> int | None:
     except OSError:
         return None
 
+
+ALLOWED_CORES: tuple[int, ...] = tuple(sorted(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else ()
+"""The CPU cores this process may use, as it started (a campaign worker later pins its own thread)."""
 
 _HELD: dict[int, _InstanceLock] = {}
 """Instances ``reserve_instance`` holds for this process."""
@@ -437,7 +447,7 @@ class VehicleProcesses:
             health_check=self.check_alive,
             min_speedup=1.0 if speed == 0 else min(1.0, 0.5 * speed),
             on_statustext=self._on_statustext,
-            off_core=self._pair_core(),
+            cores=self.ground_cores(),
         )
 
     def _come_up(self, cold: bool = False) -> None:
@@ -591,8 +601,24 @@ class VehicleProcesses:
             return None
         if self._core is None:
             assert self._lock is not None
-            self._core = self._lock.choose_core(sorted(os.sched_getaffinity(0)))
+            self._core = self._lock.choose_core(ALLOWED_CORES)
         return self._core
+
+    def ground_cores(self) -> set[int] | None:
+        """The CPU cores for this vehicle's ground-station side: its reader thread, a campaign worker's thread.
+
+        Off the pair's core while some other core runs no vehicle: there the ground station never takes
+        the core from the lockstep pair. When every core has a pair (campaign jobs side by side), the
+        pair's own core: a job's ground station then works while its own pair waits (between runs,
+        after a flight) instead of taking another job's core and leaving its own idle. None when the
+        pair is not pinned.
+        """
+        core = self._pair_core()
+        if core is None or self._lock is None:
+            return None
+        loads = self._lock.core_loads(ALLOWED_CORES)
+        free = {c for c in ALLOWED_CORES if c != core and loads[c] == 0}
+        return free or {core}
 
     def check_alive(self) -> str | None:
         """None while both processes run; else which one ended, with its exit code and log tail."""

@@ -15,9 +15,10 @@ from autopilot.mavlink.links import Endpoint
 from autopilot.parameters import ParamStore
 from autopilot.storage import StateDir
 from quadcore.frames import DEFAULT_HOME, parse_home
-from quadsim import warmup
+from quadsim import launcher, warmup
 from quadsim.cli import build_parser
 from quadsim.launcher import (
+    ALLOWED_CORES,
     VehicleProcesses,
     VehicleStartError,
     _InstanceLock,
@@ -59,6 +60,31 @@ def test_a_lock_file_left_by_a_killed_process_is_taken_over_and_removed():
     assert lock.acquire()
     lock.release()
     assert not path.exists()
+
+
+def test_the_ground_side_keeps_off_the_pair_core_until_every_core_has_a_pair(tmp_path, monkeypatch):
+    # Lock files (and the cores they record) in a folder of this test's own, so the other test worker's
+    # vehicles do not count.
+    if len(ALLOWED_CORES) < 2:
+        pytest.skip("needs two CPU cores")
+    monkeypatch.setattr(launcher.tempfile, "gettempdir", lambda: str(tmp_path))
+    mine = _InstanceLock(230)
+    assert mine.acquire()
+    try:
+        vehicle = VehicleProcesses(instance=230, announce=None)
+        vehicle._lock, vehicle._core = mine, mine.choose_core(ALLOWED_CORES)
+        others = set(ALLOWED_CORES) - {vehicle._core}
+        assert vehicle.ground_cores() == others  # a core without a vehicle: the ground station goes there
+        crowded = [_InstanceLock(232 + i) for i in range(len(others))]
+        for lock in crowded:
+            assert lock.acquire()
+            lock.choose_core(ALLOWED_CORES)  # each takes the emptiest core: one per other core
+        assert vehicle.ground_cores() == {vehicle._core}  # every core has a pair: its own pair's core
+        for lock in crowded:
+            lock.release()
+        assert vehicle.ground_cores() == others
+    finally:
+        mine.release()
 
 
 @pytest.mark.e2e

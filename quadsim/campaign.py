@@ -44,7 +44,6 @@ import atexit
 import difflib
 import json
 import math
-import os
 import shlex
 import shutil
 import signal
@@ -62,6 +61,7 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from quadsim.fly import DEFAULT_ARM_AT_S, FlightSummary, fly_mission, plot_path
+from quadsim.gcs import pin_thread
 
 DEFAULT_OUT = Path("out/campaign")
 TRACK_POINTS = 2000
@@ -405,11 +405,8 @@ def _join_ground_side(vehicle: Any) -> None:
     # where the vehicle's reader goes (VehicleProcesses.ground_cores), which with every core busy is
     # its own pair's core, not another job's.
     cores = vehicle.ground_cores()
-    if cores and hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, cores)
-        except OSError:  # a restricted container: stay where we are
-            pass
+    if cores:
+        pin_thread(cores)
 
 
 _POOL = VehiclePool()

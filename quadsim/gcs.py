@@ -178,6 +178,16 @@ STATUSTEXT_STALE_S = 2.0
 """Wall seconds after which a long STATUSTEXT whose last chunk never came is shown as far as it got."""
 
 
+def pin_thread(cores: set[int]) -> None:
+    """Run the calling thread on ``cores`` only (Linux affinity is per thread); where that cannot be
+    done (another OS, a restricted container) it stays where it is."""
+    if cores and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, cores)
+        except OSError:
+            pass
+
+
 @dataclass(frozen=True)
 class TextChunks:
     """The chunks received so far of one long STATUSTEXT (MAVLink 2 ``id`` != 0)."""
@@ -335,12 +345,8 @@ class GroundStation:
         # it is woken beside its waker, on the lockstep pair's core, and its parsing takes that core
         # from the pair. The launcher says where it belongs (``ground_cores``). Only this thread moves
         # (Linux affinity is per thread).
-        if self._cores is None or not hasattr(os, "sched_setaffinity"):
-            return
-        try:
-            os.sched_setaffinity(0, self._cores)
-        except OSError:  # a restricted container: stay where we are
-            pass
+        if self._cores is not None:
+            pin_thread(self._cores)
 
     # -- life cycle ---------------------------------------------------------------------------------
 

@@ -216,7 +216,7 @@ def _table_cell_voltage(soc):
 
 
 @njit(cache=True, error_model="numpy")
-def _clamp01(v):
+def clamp01(v):
     """min(max(v, 0.0), 1.0), with Python's comparisons (NaN and -0.0 come through as there)."""
     if 0.0 > v:
         v = 0.0
@@ -228,7 +228,7 @@ def _clamp01(v):
 @njit(cache=True, error_model="numpy")
 def _ocv(soc, full_voltage):
     """``open_circuit_voltage``: soc clamped to [0, 1]."""
-    return full_voltage * _table_cell_voltage(_clamp01(soc)) / CELL_FULL_V
+    return full_voltage * _table_cell_voltage(clamp01(soc)) / CELL_FULL_V
 
 
 @njit(cache=True, error_model="numpy")
@@ -280,7 +280,7 @@ def _step(consumed_ah, energy_j, temperature_c, w0, w1, w2, w3, dt, full_voltage
     if unlimited:
         soc = 1.0
     else:
-        soc = _clamp01(1.0 - consumed / capacity_ah)
+        soc = clamp01(1.0 - consumed / capacity_ah)
     # Lumped thermal mass, exact for the step's constant Joule heat: T relaxes towards
     # T_amb + heat / G with the time constant C / G.
     heat = amps * amps * (0.0 if unlimited else resistance_ohm)

@@ -28,6 +28,7 @@ from quadcore.model.quadmodel import R_W, _advance
 from quadcore.wire import sim_layout as L
 from quadcore.wire.simlink import _frame_period, _hil_frame, geodetic_constants
 from quadcore.frames import GeoOrigin
+from sitl.battery import clamp01
 from sitl.environment import _env_step
 from sitl.sensors.suite import BLOCK as SENSOR_BLOCK
 from sitl.sensors.suite import _sample_kernel
@@ -111,11 +112,7 @@ def sanitize_command(c):
     NaN means no usable command: rotor off."""
     if c != c:
         return 0.0
-    if 0.0 > c:
-        c = 0.0
-    if 1.0 < c:
-        c = 1.0
-    return c
+    return clamp01(c)
 
 
 @njit(cache=True, error_model="numpy")

@@ -60,6 +60,20 @@ def test_crc_check_payload_restore_and_resequence():
     assert crc16(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
 
 
+def _every_message():
+    """(k, class, constructor arguments) for every message class of the dialect, with field values that
+    differ from class to class (k: the class's place in the dialect)."""
+    for k, cls in enumerate(mavlink.mavlink_map.values()):
+        if cls.__name__ == "MAVLink_bad_data" or not hasattr(cls, "ordered_fieldnames"):
+            continue
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        args = []
+        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+            value = b"ab" if ftype == "char" else (k % 7 + 0.37 if ftype in ("float", "double") else k % 5 + 1)
+            args.append(value if ftype == "char" or not lengths[name] else [value] * lengths[name])
+        yield k, cls, args
+
+
 def test_pack_is_pymavlink_pack_for_every_numeric_message_and_falls_back_for_the_rest():
     # fastmav.pack frames the telemetry streams; it must give pymavlink's bytes for every message
     # of the dialect it takes on (numbers and arrays), and leave strings and own packs to pymavlink.
@@ -67,13 +81,7 @@ def test_pack_is_pymavlink_pack_for_every_numeric_message_and_falls_back_for_the
 
     tx = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
     taken = 0
-    for k, cls in enumerate(mavlink.mavlink_map.values()):
-        if cls.__name__ == "MAVLink_bad_data" or not hasattr(cls, "ordered_fieldnames"):
-            continue
-        args = []
-        for name, ftype, n in zip(cls.fieldnames, cls.fieldtypes, [dict(zip(cls.ordered_fieldnames, cls.array_lengths))[f] for f in cls.fieldnames]):
-            value = (b"ab" if ftype == "char" else (k % 7 + 0.37 if ftype in ("float", "double") else k % 5 + 1))
-            args.append(value if ftype == "char" or not n else [value] * n)
+    for k, cls, args in _every_message():
         msg = cls(*args)
         tx.seq = k & 0xFF
         expected = msg.pack(tx)
@@ -92,14 +100,7 @@ def test_unbuilt_packs_as_the_pymavlink_message_it_stands_for():
 
     tx = mavlink.MAVLink(None, srcSystem=9, srcComponent=1)
     framed = 0
-    for k, cls in enumerate(mavlink.mavlink_map.values()):
-        if cls.__name__ == "MAVLink_bad_data" or not hasattr(cls, "ordered_fieldnames"):
-            continue
-        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-        args = []
-        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
-            value = b"ab" if ftype == "char" else (k % 7 + 0.37 if ftype in ("float", "double") else k % 5 + 1)
-            args.append(value if ftype == "char" or not lengths[name] else [value] * lengths[name])
+    for k, cls, args in _every_message():
         required = sum(p.default is inspect.Parameter.empty for p in inspect.signature(cls.__init__).parameters.values()) - 1
         for given in (args, args[:required]):
             tx.seq = k & 0xFF
